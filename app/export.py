@@ -1,0 +1,139 @@
+"""Files a user takes away from a matched pair: matches (CSV, JSON), the transform
+(JSON) and the rendered images (PNG), all in original-image pixels."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from matchers import render
+from matchers.imageio import LoadedImage
+
+from . import pipeline
+from .pipeline import PairOutcome
+
+CONVENTION = (
+    "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel; "
+    "image 0 is the source (moving), image 1 the target (fixed)"
+)
+FUSION_EXPORTS = {"blend": {"alpha": 0.5}, "checkerboard": {"tile": 64}, "difference": {},
+                  "false_colour": {}, "edges": {}}
+
+
+def _image_info(image: LoadedImage) -> dict:
+    return {
+        "name": image.name,
+        "width": image.width,
+        "height": image.height,
+        "format": image.format,
+        "dtype": str(image.original.dtype),
+        "sha256": hashlib.sha256(np.ascontiguousarray(image.original).tobytes()).hexdigest(),
+    }
+
+
+def matches_csv(outcome: PairOutcome) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["x0", "y0", "x1", "y1", "confidence", "inlier"])
+    inliers = _inliers(outcome)
+    m = outcome.matches
+    for (x0, y0), (x1, y1), c, inlier in zip(m.kpts0, m.kpts1, m.confidence, inliers, strict=True):
+        writer.writerow([f"{x0:.3f}", f"{y0:.3f}", f"{x1:.3f}", f"{y1:.3f}", f"{c:.5f}", int(inlier)])
+    return buffer.getvalue()
+
+
+def _inliers(outcome: PairOutcome) -> np.ndarray:
+    geometry = outcome.geometry
+    return geometry.inliers if geometry.success else np.zeros(len(outcome.matches), bool)
+
+
+def matches_json(outcome: PairOutcome) -> dict:
+    m = outcome.matches
+    return {
+        "convention": CONVENTION,
+        "matcher": outcome.matcher,
+        "image0": _image_info(outcome.image0),
+        "image1": _image_info(outcome.image1),
+        "num_matches": len(m),
+        "kpts0": np.round(m.kpts0.astype(np.float64), 3).tolist(),
+        "kpts1": np.round(m.kpts1.astype(np.float64), 3).tolist(),
+        "confidence": np.round(m.confidence.astype(np.float64), 5).tolist(),
+        "inlier": _inliers(outcome).astype(int).tolist(),
+    }
+
+
+def transform_json(outcome: PairOutcome) -> dict:
+    geometry, options = outcome.geometry, outcome.options
+    meaning = {
+        "fundamental": "x1^T F x0 = 0 with x in homogeneous pixels",
+        "essential": "x1^T E x0 = 0 with x = K^-1 [u, v, 1] normalised coordinates",
+    }.get(geometry.model, "maps image-0 pixels to image-1 pixels: [x1, y1, 1] ~ M [x0, y0, 1]")
+    return {
+        "convention": CONVENTION,
+        "model": geometry.model,
+        "matrix": None if geometry.matrix is None else geometry.matrix.tolist(),
+        "meaning": meaning,
+        "success": geometry.success,
+        "reason": geometry.reason,
+        "num_matches": len(outcome.matches),
+        "num_inliers": geometry.num_inliers,
+        "estimator": {"method": options.method, "threshold_px": options.threshold,
+                      "confidence": options.confidence, "max_iters": options.max_iters},
+        "image0": {"width": outcome.image0.width, "height": outcome.image0.height},
+        "image1": {"width": outcome.image1.width, "height": outcome.image1.height},
+    }
+
+
+def rendered_images(outcome: PairOutcome) -> dict[str, np.ndarray]:
+    """Every rendering of the pair by file stem; warps and overlays at image 1's full size."""
+    full_height = max(outcome.image0.height, outcome.image1.height)
+    images = {
+        "matches": pipeline.render_matches(outcome, max_height=full_height),
+        "inliers": pipeline.render_inliers(outcome, max_height=full_height),
+    }
+    images.update(pipeline.warped_views(outcome))
+    if "warped" in images:
+        image1 = render.as_rgb(outcome.image1.rgb)
+        for mode, params in FUSION_EXPORTS.items():
+            images[f"fusion_{mode}"] = render.fuse(mode, images["warped"], image1, **params)
+    return images
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def export_files(outcome: PairOutcome) -> dict[str, bytes]:
+    """All exports of a pair by file name."""
+    files = {
+        "matches.csv": matches_csv(outcome).encode(),
+        "matches.json": json.dumps(matches_json(outcome)).encode(),
+        "transform.json": json.dumps(transform_json(outcome), indent=2).encode(),
+    }
+    files.update({f"{stem}.png": png_bytes(image) for stem, image in rendered_images(outcome).items()})
+    return files
+
+
+def write_exports(outcome: PairOutcome, folder: Path) -> list[Path]:
+    """Write every export into ``folder`` (created); returns the paths written.
+
+    Each file is written to a temporary name and renamed, so an interrupted run never
+    leaves a half-written file under the final name.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, data in export_files(outcome).items():
+        target = folder / name
+        partial = folder / f".{name}.partial"
+        partial.write_bytes(data)
+        partial.replace(target)
+        written.append(target)
+    return written

@@ -1,0 +1,1 @@
+"""Evaluation over datasets with ground truth: loaders, the paper-protocol runner, reports."""

@@ -1,0 +1,131 @@
+"""Score matchers on datasets with the paper's protocol.
+
+Per pair: match, fit the dataset's model with RANSAC (3 px, confidence 0.99999,
+2000 iterations, as evaluate_datasets.py; ``EstimatorOptions`` defaults), compute the protocol's error (inf when
+the fit fails). Per dataset and matcher: success rate and AUC at 5/10/20 px, and
+ANHIR rTRE statistics for landmark datasets.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from matchers.base import Matcher
+from matchers.geometry import EstimatorOptions, symmetric_epipolar_distance, warp_image
+from matchers.imageio import load_image
+from matchers.metrics import (
+    THRESHOLDS,
+    aggregate_rtre,
+    corner_error,
+    exact_auc,
+    relative_tre,
+    success_rates,
+    transfer_errors,
+)
+
+from .datasets import Dataset, EvalPair
+
+
+@dataclass(frozen=True)
+class PairResult:
+    dataset: str
+    pair: str
+    matcher: str
+    num_matches: int
+    num_inliers: int
+    error: float  # pixels; inf when the fit failed
+    reason: str  # why the fit failed, empty otherwise
+    seconds: float  # matching time
+    rtre: dict[str, float] | None = None  # landmark datasets only
+
+
+@dataclass(frozen=True)
+class Summary:
+    dataset: str
+    matcher: str
+    pairs: int
+    success: dict[float, float]
+    auc: dict[float, float]
+    rtre: dict[str, float] | None = field(default=None)
+    mean_seconds: float = 0.0
+
+
+def load_pair_images(pair: EvalPair) -> tuple[np.ndarray, np.ndarray]:
+    """(image0, image1) as RGB uint8, with the synthetic warp of image 1 applied."""
+    image0 = load_image(pair.path0).rgb
+    image1 = load_image(pair.path1).rgb
+    if pair.synthetic_H1 is not None:
+        image1 = warp_image(image1, pair.synthetic_H1, (image1.shape[1], image1.shape[0]))
+    return image0, image1
+
+
+def evaluate_pair(
+    matcher: Matcher, matcher_name: str, dataset: Dataset, pair: EvalPair,
+    options: EstimatorOptions | None = None,
+) -> PairResult:
+    """Match one pair and score it; ``options`` default to the paper's fit of the
+    dataset's model."""
+    options = options or EstimatorOptions(model=dataset.model)
+    image0, image1 = load_pair_images(pair)
+    start = time.perf_counter()
+    matches = matcher.match(image0, image1)
+    seconds = time.perf_counter() - start
+    geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
+    rtre = None
+    if dataset.protocol == "corners":
+        error = corner_error(geometry.matrix, pair.H_0to1, image0.shape[1], image0.shape[0])
+    elif dataset.protocol == "landmarks":
+        errors = transfer_errors(geometry.matrix, pair.points0, pair.points1)
+        error = float(np.mean(errors))
+        rtre = relative_tre(errors, pair.diagonal1) if pair.diagonal1 else None
+    else:
+        error = (
+            float(np.mean(symmetric_epipolar_distance(pair.points0, pair.points1, geometry.matrix)))
+            if geometry.success
+            else float("inf")
+        )
+    return PairResult(
+        dataset.name, pair.name, matcher_name, len(matches), geometry.num_inliers,
+        error if np.isfinite(error) else float("inf"), geometry.reason, seconds, rtre,
+    )
+
+
+def evaluate(
+    matcher: Matcher,
+    matcher_name: str,
+    dataset: Dataset,
+    options: EstimatorOptions | None = None,
+    on_pair: Callable[[PairResult], None] | None = None,
+) -> list[PairResult]:
+    """Evaluate one matcher on every pair of a dataset (``options`` as in evaluate_pair)."""
+    results = []
+    for pair in dataset.pairs:
+        result = evaluate_pair(matcher, matcher_name, dataset, pair, options)
+        results.append(result)
+        if on_pair:
+            on_pair(result)
+    return results
+
+
+def summarize(results: Iterable[PairResult], thresholds=THRESHOLDS) -> list[Summary]:
+    """One summary per (dataset, matcher), in first-seen order."""
+    groups: dict[tuple[str, str], list[PairResult]] = {}
+    for result in results:
+        groups.setdefault((result.dataset, result.matcher), []).append(result)
+    summaries = []
+    for (dataset, matcher), group in groups.items():
+        errors = [r.error for r in group]
+        per_pair_rtre = [r.rtre for r in group if r.rtre is not None]
+        summaries.append(
+            Summary(
+                dataset, matcher, len(group), success_rates(errors, thresholds),
+                exact_auc(errors, thresholds),
+                aggregate_rtre(per_pair_rtre) if per_pair_rtre else None,
+                float(np.mean([r.seconds for r in group])),
+            )
+        )
+    return summaries

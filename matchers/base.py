@@ -1,0 +1,62 @@
+"""The interface every matcher implements, and the one place coordinates map back."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .resize import resize_longest_edge
+from .types import Matches
+
+COMMON_CONF: Mapping[str, Any] = {
+    "resize_max": 1600,  # longest edge of the copy the model sees (None: native resolution)
+    "match_threshold": 0.0,  # minimum confidence kept, in [0, 1]
+    "max_matches": None,  # keep at most this many, most confident first (None: all)
+}
+
+
+def merge_conf(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A new dict of ``defaults`` updated by ``overrides``; unknown keys are an error."""
+    unknown = sorted(set(overrides) - set(defaults))
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; known: {sorted(defaults)}")
+    return {**defaults, **overrides}
+
+
+class Matcher(ABC):
+    """Finds corresponding points between two images.
+
+    Subclasses set ``DEFAULT_CONF`` (a superset of ``COMMON_CONF``) and implement
+    ``_match`` on the resized copies; ``match`` handles resizing, mapping back to
+    original pixels, the confidence threshold and the cap on matches.
+    """
+
+    DEFAULT_CONF: ClassVar[Mapping[str, Any]] = COMMON_CONF
+
+    def __init__(self, **overrides: Any):
+        self.conf = merge_conf(self.DEFAULT_CONF, overrides)
+
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
+        """Match two images.
+
+        Args:
+            image0: (H0, W0, 3) uint8 RGB or (H0, W0) uint8 grey, the source image.
+            image1: (H1, W1, 3) uint8 RGB or (H1, W1) uint8 grey, the target image.
+
+        Returns:
+            Matches in original pixels of each image, most confident first.
+        """
+        resized0 = resize_longest_edge(image0, self.conf["resize_max"])
+        resized1 = resize_longest_edge(image1, self.conf["resize_max"])
+        found = self._match(resized0.image, resized1.image)
+        matches = Matches(
+            resized0.to_original(found.kpts0), resized1.to_original(found.kpts1), found.confidence
+        )
+        return matches.above(self.conf["match_threshold"]).strongest(self.conf["max_matches"])
+
+    @abstractmethod
+    def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
+        """Match the resized copies; coordinates are pixels of these copies."""

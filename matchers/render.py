@@ -1,0 +1,229 @@
+"""Pure rendering: numpy arrays in, (H, W, 3) uint8 RGB arrays out.
+
+The CLI, the app and the rerun views all call these functions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+
+import cv2
+import numpy as np
+
+from .geometry import warp_image
+
+INLIER_RGB = (40, 200, 60)
+OUTLIER_RGB = (230, 40, 40)
+_GAP = 8  # pixels between the two images
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def as_rgb(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 from a grey or RGB uint8 array."""
+    image = np.asarray(image)
+    return np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., :3]
+
+
+def grey(image: np.ndarray) -> np.ndarray:
+    return image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
+
+
+def colormap(values: np.ndarray, low: float = 0.0, high: float = 1.0) -> np.ndarray:
+    """(N,) values -> (N, 3) uint8 RGB on the viridis scale between ``low`` and ``high``."""
+    scaled = np.clip((np.asarray(values, np.float64) - low) / max(high - low, 1e-12), 0, 1)
+    indices = np.round(scaled * 255).astype(np.uint8).reshape(-1, 1)
+    return cv2.applyColorMap(indices, cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
+
+
+def confidence_colors(confidence: np.ndarray) -> np.ndarray:
+    return colormap(confidence)
+
+
+def error_colors(errors: np.ndarray, threshold: float) -> np.ndarray:
+    """Green for errors below ``threshold``, red otherwise."""
+    good = np.asarray(errors) < threshold
+    return np.where(good[:, None], INLIER_RGB, OUTLIER_RGB).astype(np.uint8)
+
+
+def inlier_colors(inliers: np.ndarray) -> np.ndarray:
+    return error_colors(~np.asarray(inliers, bool), 0.5)
+
+
+def _fit_height(image: np.ndarray, height: int) -> tuple[np.ndarray, float]:
+    scale = height / image.shape[0]
+    if scale == 1.0:
+        return as_rgb(image), 1.0
+    size = (max(1, round(image.shape[1] * scale)), height)
+    interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    return cv2.resize(as_rgb(image), size, interpolation=interpolation), scale
+
+
+def side_by_side(image0: np.ndarray, image1: np.ndarray, max_height: int = 720):
+    """Both images at one display height, image 0 left.
+
+    Returns:
+        canvas (H, W, 3) uint8, and for each image the function mapping its
+        original-pixel (N, 2) points to canvas points.
+    """
+    height = min(max(image0.shape[0], image1.shape[0]), max_height)
+    left, scale0 = _fit_height(image0, height)
+    right, scale1 = _fit_height(image1, height)
+    canvas = np.full((height, left.shape[1] + _GAP + right.shape[1], 3), 255, np.uint8)
+    canvas[:, : left.shape[1]] = left
+    offset = left.shape[1] + _GAP
+    canvas[:, offset:] = right
+
+    def place(scale: float, shift: float) -> Callable[[np.ndarray], np.ndarray]:
+        return lambda points: (np.asarray(points, np.float64) + 0.5) * scale - 0.5 + [shift, 0.0]
+
+    return canvas, place(scale0, 0.0), place(scale1, offset)
+
+
+def draw_matches(
+    image0: np.ndarray,
+    image1: np.ndarray,
+    kpts0: np.ndarray,
+    kpts1: np.ndarray,
+    colors: np.ndarray,
+    *,
+    max_height: int = 720,
+    line_width: int = 1,
+    radius: int = 2,
+    text: str | None = None,
+) -> np.ndarray:
+    """Matches as coloured lines between the two images side by side.
+
+    Args:
+        kpts0, kpts1: (N, 2) matched points in original pixels.
+        colors: (N, 3) uint8 RGB per match; drawn in order, so put the most
+            important last.
+        text: a caption drawn in the top-left corner (e.g. the match count).
+    """
+    canvas, place0, place1 = side_by_side(image0, image1, max_height)
+    points0, points1 = place0(kpts0), place1(kpts1)
+    for p0, p1, color in zip(points0, points1, np.asarray(colors).tolist(), strict=True):
+        a, b = (round(p0[0]), round(p0[1])), (round(p1[0]), round(p1[1]))
+        cv2.line(canvas, a, b, color, line_width, cv2.LINE_AA)
+        cv2.circle(canvas, a, radius, color, -1, cv2.LINE_AA)
+        cv2.circle(canvas, b, radius, color, -1, cv2.LINE_AA)
+    if text:
+        put_label(canvas, text, (8, 8))
+    return canvas
+
+
+def draw_keypoints(image: np.ndarray, points: np.ndarray, color=(255, 220, 0), radius: int = 2):
+    """Points drawn on a copy of ``image``."""
+    canvas = as_rgb(image).copy()
+    for x, y in np.asarray(points).reshape(-1, 2):
+        cv2.circle(canvas, (round(x), round(y)), radius, color, -1, cv2.LINE_AA)
+    return canvas
+
+
+def put_label(canvas: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.6) -> None:
+    """White text with a dark outline, top-left corner at ``origin``; draws in place."""
+    (_, text_height), _ = cv2.getTextSize(text, _FONT, scale, 1)
+    position = (origin[0], origin[1] + text_height)
+    cv2.putText(canvas, text, position, _FONT, scale, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(canvas, text, position, _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def legend_colorbar(width: int, label: str, low: float = 0.0, high: float = 1.0) -> np.ndarray:
+    """A (40, width, 3) strip: the viridis bar from ``low`` to ``high`` with its label."""
+    strip = np.full((40, width, 3), 255, np.uint8)
+    bar_left, bar_right = 120, max(width - 60, 160)
+    bar = colormap(np.linspace(low, high, bar_right - bar_left), low, high)
+    strip[8:24, bar_left:bar_right] = bar[None]
+    _dark_text(strip, label, (6, 22))
+    _dark_text(strip, f"{low:g}", (bar_left, 37))
+    _dark_text(strip, f"{high:g}", (bar_right - 24, 37))
+    return strip
+
+
+def legend_swatches(width: int, entries: list[tuple[tuple[int, int, int], str]]) -> np.ndarray:
+    """A (28, width, 3) strip of coloured squares with their labels."""
+    strip = np.full((28, width, 3), 255, np.uint8)
+    x = 6
+    for color, label in entries:
+        cv2.rectangle(strip, (x, 7), (x + 14, 21), color, -1)
+        _dark_text(strip, label, (x + 20, 20))
+        x += 30 + cv2.getTextSize(label, _FONT, 0.45, 1)[0][0]
+    return strip
+
+
+def with_legend(canvas: np.ndarray, legend: np.ndarray) -> np.ndarray:
+    """The canvas with a legend strip appended below."""
+    if legend.shape[1] != canvas.shape[1]:
+        legend = cv2.resize(legend, (canvas.shape[1], legend.shape[0]), interpolation=cv2.INTER_AREA)
+    return np.vstack([canvas, legend])
+
+
+def _dark_text(strip: np.ndarray, text: str, position: tuple[int, int]) -> None:
+    cv2.putText(strip, text, position, _FONT, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
+
+
+# Fusion overlays: both inputs are image 0 warped onto image 1's grid and image 1,
+# (H1, W1[, 3]) uint8 of the same size.
+
+
+def blend(warped0: np.ndarray, image1: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """alpha * warped image 0 + (1 - alpha) * image 1."""
+    mixed = alpha * as_rgb(warped0).astype(np.float32) + (1 - alpha) * as_rgb(image1)
+    return np.clip(np.round(mixed), 0, 255).astype(np.uint8)
+
+
+def checkerboard(warped0: np.ndarray, image1: np.ndarray, tile: int = 64) -> np.ndarray:
+    """Alternating tiles of warped image 0 and image 1."""
+    height, width = image1.shape[:2]
+    rows, cols = np.indices((height, width)) // max(int(tile), 1)
+    pick0 = ((rows + cols) % 2 == 0)[..., None]
+    return np.where(pick0, as_rgb(warped0), as_rgb(image1)).astype(np.uint8)
+
+
+def difference(warped0: np.ndarray, image1: np.ndarray) -> np.ndarray:
+    """Absolute grey-level difference, stretched to the full range."""
+    diff = np.abs(grey(warped0).astype(np.int16) - grey(image1).astype(np.int16)).astype(np.float32)
+    peak = max(float(diff.max()), 1.0)
+    return as_rgb(np.round(diff * (255.0 / peak)).astype(np.uint8))
+
+
+def false_colour(warped0: np.ndarray, image1: np.ndarray) -> np.ndarray:
+    """Warped image 0 in magenta, image 1 in green: aligned structure turns grey/white."""
+    g0, g1 = grey(warped0), grey(image1)
+    return np.dstack([g0, g1, g0])
+
+
+def edge_overlay(warped0: np.ndarray, image1: np.ndarray, color=(255, 0, 255)) -> np.ndarray:
+    """Canny edges of warped image 0 drawn over a grey image 1."""
+    canvas = as_rgb(grey(image1)).copy()
+    g0 = grey(warped0)
+    median = float(np.median(g0[g0 > 0])) if (g0 > 0).any() else 128.0
+    edges = cv2.Canny(g0, 0.66 * median, 1.33 * median) > 0
+    canvas[edges] = color
+    return canvas
+
+
+FUSION_MODES: Mapping[str, Callable[..., np.ndarray]] = MappingProxyType(
+    {
+        "blend": blend,
+        "checkerboard": checkerboard,
+        "difference": difference,
+        "false_colour": false_colour,
+        "edges": edge_overlay,
+    }
+)
+
+
+def fuse(mode: str, warped0: np.ndarray, image1: np.ndarray, **params) -> np.ndarray:
+    """One of ``FUSION_MODES`` by name, with its parameters (alpha, tile)."""
+    try:
+        function = FUSION_MODES[mode]
+    except KeyError:
+        raise ValueError(f"unknown fusion mode {mode!r}; choose one of {list(FUSION_MODES)}") from None
+    return function(warped0, image1, **params)
+
+
+def warp_onto(image0: np.ndarray, image1: np.ndarray, H_0to1: np.ndarray) -> np.ndarray:
+    """Image 0 resampled onto image 1's grid (RGB), black outside image 0."""
+    return warp_image(as_rgb(image0), H_0to1, (image1.shape[1], image1.shape[0]))
+
