@@ -37,31 +37,52 @@ def _option(text: str) -> tuple[str, object]:
 def _add_matcher_options(parser: argparse.ArgumentParser, multiple: bool) -> None:
     choices = sorted(REGISTRY)
     if multiple:
-        parser.add_argument("--matcher", action="append", choices=choices,
-                            help=f"matcher to evaluate, repeatable (default {DEFAULT_MATCHER})")
+        parser.add_argument(
+            "--matcher",
+            action="append",
+            choices=choices,
+            help=f"matcher to evaluate, repeatable (default {DEFAULT_MATCHER})",
+        )
     else:
         parser.add_argument("--matcher", default=DEFAULT_MATCHER, choices=choices)
     parser.add_argument("--resize", type=int, help="longest edge the matcher sees (pixels)")
     parser.add_argument("--max-matches", type=int, help="keep the N most confident matches")
     parser.add_argument("--match-threshold", type=float, help="minimum match confidence")
-    parser.add_argument("--set", type=_option, action="append", default=[], metavar="KEY=VALUE",
-                        help="any other matcher option, e.g. --set ratio=0.9 (see `list`)")
+    parser.add_argument(
+        "--set",
+        type=_option,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other matcher option, e.g. --set ratio=0.9 (see `list`)",
+    )
 
 
 def _matcher_overrides(args) -> dict:
     overrides = dict(args.set)
-    for key, value in (("resize_max", args.resize), ("max_matches", args.max_matches),
-                       ("match_threshold", args.match_threshold)):
+    for key, value in (
+        ("resize_max", args.resize),
+        ("max_matches", args.max_matches),
+        ("match_threshold", args.match_threshold),
+    ):
         if value is not None:
             overrides[key] = value
     return overrides
 
 
 def _add_estimator_options(parser: argparse.ArgumentParser, model_default: str | None) -> None:
-    parser.add_argument("--model", choices=MODELS, default=model_default,
-                        help="geometric model" + ("" if model_default else " (default: the dataset's)"))
-    parser.add_argument("--method", default="ransac", choices=SUPPORTED_METHODS["homography"],
-                        help="robust estimator")
+    parser.add_argument(
+        "--model",
+        choices=MODELS,
+        default=model_default,
+        help="geometric model" + ("" if model_default else " (default: the dataset's)"),
+    )
+    parser.add_argument(
+        "--method",
+        default="ransac",
+        choices=SUPPORTED_METHODS["homography"],
+        help="robust estimator",
+    )
     parser.add_argument("--threshold", type=float, default=3.0, help="inlier threshold (px)")
     parser.add_argument("--confidence", type=float, default=0.99999)
     parser.add_argument("--max-iters", type=int, default=2000)
@@ -75,27 +96,46 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="matchanything", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 
-    match = commands.add_parser("match", help="match two images and write matches, transform, renderings")
+    match = commands.add_parser(
+        "match", help="match two images and write matches, transform, renderings"
+    )
     match.add_argument("image0", type=Path, help="source (moving) image")
     match.add_argument("image1", type=Path, help="target (fixed) image")
     _add_matcher_options(match, multiple=False)
     _add_estimator_options(match, model_default="affine")
-    match.add_argument("--intrinsics0", type=_intrinsics, metavar="FX,FY,CX,CY",
-                       help="camera of image 0 (needed for --model essential)")
+    match.add_argument(
+        "--intrinsics0",
+        type=_intrinsics,
+        metavar="FX,FY,CX,CY",
+        help="camera of image 0 (needed for --model essential)",
+    )
     match.add_argument("--intrinsics1", type=_intrinsics, metavar="FX,FY,CX,CY")
-    match.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS,
-                       help="refuse larger images")
-    match.add_argument("--out", type=Path, help="output folder (default ./matchanything_output/IMG0__IMG1)")
+    match.add_argument(
+        "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
+    )
+    match.add_argument(
+        "--out", type=Path, help="output folder (default ./matchanything_output/IMG0__IMG1)"
+    )
 
-    evaluate = commands.add_parser("eval", help="score matchers on datasets with the paper's protocol")
-    evaluate.add_argument("datasets", type=Path, nargs="+",
-                          help="dataset folders (SRIF category, Harvard set, BIRL, Oxford, WxBS) or parents")
+    evaluate = commands.add_parser(
+        "eval", help="score matchers on datasets with the paper's protocol"
+    )
+    evaluate.add_argument(
+        "datasets",
+        type=Path,
+        nargs="+",
+        help="dataset folders (SRIF category, Harvard set, BIRL, Oxford, WxBS) or parents",
+    )
     _add_matcher_options(evaluate, multiple=True)
     _add_estimator_options(evaluate, model_default=None)
     evaluate.add_argument("--pairs", help="1-based pair positions, e.g. 1-10 (default: all)")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of synthetic warps (Harvard)")
-    evaluate.add_argument("--out", type=Path, default=Path("matchanything_eval"),
-                          help="folder for pairs.csv, summary.csv, success_rate.png")
+    evaluate.add_argument(
+        "--out",
+        type=Path,
+        default=Path("matchanything_eval"),
+        help="folder for pairs.csv, summary.csv, success_rate.png",
+    )
 
     commands.add_parser("list", help="list the registered matchers and their options")
     return parser
@@ -107,13 +147,22 @@ def run_match(args) -> int:
 
     image0 = load_image(args.image0, max_pixels=args.max_pixels)
     image1 = load_image(args.image1, max_pixels=args.max_pixels)
-    print(f"image 0: {image0.name} {image0.width}x{image0.height} ({image0.format}, "
-          f"{image0.original.dtype}); image 1: {image1.name} {image1.width}x{image1.height} "
-          f"({image1.format}, {image1.original.dtype})")
+    print(
+        f"image 0: {image0.name} {image0.width}x{image0.height} ({image0.format}, "
+        f"{image0.original.dtype}); image 1: {image1.name} {image1.width}x{image1.height} "
+        f"({image1.format}, {image1.original.dtype})"
+    )
     matcher = create_matcher(args.matcher, **_matcher_overrides(args))
     print(f"matching with {REGISTRY[args.matcher].display_name} ...", flush=True)
-    outcome = match_pair(image0, image1, matcher, args.matcher, _estimator(args, args.model),
-                         args.intrinsics0, args.intrinsics1)
+    outcome = match_pair(
+        image0,
+        image1,
+        matcher,
+        args.matcher,
+        _estimator(args, args.model),
+        args.intrinsics0,
+        args.intrinsics1,
+    )
     print(summary_line(outcome))
     out = args.out or Path("matchanything_output") / f"{args.image0.stem}__{args.image1.stem}"
     written = write_exports(outcome, out)
@@ -125,23 +174,34 @@ def run_eval(args) -> int:
     from tqdm import tqdm
 
     from evaluation.datasets import discover, parse_positions
-    from evaluation.report import format_table, plot_success_rates, write_pairs_csv, write_summary_csv
+    from evaluation.report import (
+        format_table,
+        plot_success_rates,
+        write_pairs_csv,
+        write_summary_csv,
+    )
     from evaluation.runner import evaluate, summarize
 
     positions = parse_positions(args.pairs)
     datasets = [d.select(positions) for path in args.datasets for d in discover(path, args.seed)]
     datasets = [d for d in datasets if d.pairs]
     if not datasets:
-        print("error: no dataset with pairs found under " + ", ".join(map(str, args.datasets)),
-              file=sys.stderr)
+        print(
+            "error: no dataset with pairs found under " + ", ".join(map(str, args.datasets)),
+            file=sys.stderr,
+        )
         return 2
     results = []
     for name in args.matcher or [DEFAULT_MATCHER]:
         matcher = create_matcher(name, **_matcher_overrides(args))
         for dataset in datasets:
             options = _estimator(args, args.model or dataset.model)
-            with tqdm(total=len(dataset.pairs), desc=f"{name} on {dataset.name}", leave=False,
-                      file=sys.stderr) as bar:
+            with tqdm(
+                total=len(dataset.pairs),
+                desc=f"{name} on {dataset.name}",
+                leave=False,
+                file=sys.stderr,
+            ) as bar:
                 results += evaluate(matcher, name, dataset, options, on_pair=lambda _: bar.update())
     summaries = summarize(results)
     print(format_table(summaries))

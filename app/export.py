@@ -22,8 +22,13 @@ CONVENTION = (
     "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel; "
     "image 0 is the source (moving), image 1 the target (fixed)"
 )
-FUSION_EXPORTS = {"blend": {"alpha": 0.5}, "checkerboard": {"tile": 64}, "difference": {},
-                  "false_colour": {}, "edges": {}}
+FUSION_EXPORTS = {
+    "blend": {"alpha": 0.5},
+    "checkerboard": {"tile": 64},
+    "difference": {},
+    "false_colour": {},
+    "edges": {},
+}
 
 
 def _image_info(image: LoadedImage) -> dict:
@@ -44,7 +49,9 @@ def matches_csv(outcome: PairOutcome) -> str:
     inliers = _inliers(outcome)
     m = outcome.matches
     for (x0, y0), (x1, y1), c, inlier in zip(m.kpts0, m.kpts1, m.confidence, inliers, strict=True):
-        writer.writerow([f"{x0:.3f}", f"{y0:.3f}", f"{x1:.3f}", f"{y1:.3f}", f"{c:.5f}", int(inlier)])
+        writer.writerow(
+            [f"{x0:.3f}", f"{y0:.3f}", f"{x1:.3f}", f"{y1:.3f}", f"{c:.5f}", int(inlier)]
+        )
     return buffer.getvalue()
 
 
@@ -83,8 +90,12 @@ def transform_json(outcome: PairOutcome) -> dict:
         "reason": geometry.reason,
         "num_matches": len(outcome.matches),
         "num_inliers": geometry.num_inliers,
-        "estimator": {"method": options.method, "threshold_px": options.threshold,
-                      "confidence": options.confidence, "max_iters": options.max_iters},
+        "estimator": {
+            "method": options.method,
+            "threshold_px": options.threshold,
+            "confidence": options.confidence,
+            "max_iters": options.max_iters,
+        },
         "image0": {"width": outcome.image0.width, "height": outcome.image0.height},
         "image1": {"width": outcome.image1.width, "height": outcome.image1.height},
     }
@@ -118,7 +129,9 @@ def export_files(outcome: PairOutcome) -> dict[str, bytes]:
         "matches.json": json.dumps(matches_json(outcome)).encode(),
         "transform.json": json.dumps(transform_json(outcome), indent=2).encode(),
     }
-    files.update({f"{stem}.png": png_bytes(image) for stem, image in rendered_images(outcome).items()})
+    files.update(
+        {f"{stem}.png": png_bytes(image) for stem, image in rendered_images(outcome).items()}
+    )
     return files
 
 

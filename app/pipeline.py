@@ -38,8 +38,13 @@ class PairOutcome:
 
 
 def match_pair(
-    image0: LoadedImage, image1: LoadedImage, matcher: Matcher, matcher_name: str,
-    options: EstimatorOptions, K0: np.ndarray | None = None, K1: np.ndarray | None = None,
+    image0: LoadedImage,
+    image1: LoadedImage,
+    matcher: Matcher,
+    matcher_name: str,
+    options: EstimatorOptions,
+    K0: np.ndarray | None = None,
+    K1: np.ndarray | None = None,
 ) -> PairOutcome:
     """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E)."""
     start = time.perf_counter()
@@ -50,23 +55,46 @@ def match_pair(
 
 def reestimate(outcome: PairOutcome, options: EstimatorOptions) -> PairOutcome:
     """The same matches with a new robust fit (no re-matching)."""
-    return _fitted(outcome.image0, outcome.image1, outcome.matcher, outcome.matches,
-                   outcome.match_seconds, options, outcome.K0, outcome.K1)
+    return _fitted(
+        outcome.image0,
+        outcome.image1,
+        outcome.matcher,
+        outcome.matches,
+        outcome.match_seconds,
+        options,
+        outcome.K0,
+        outcome.K1,
+    )
 
 
 def _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1) -> PairOutcome:
     start = time.perf_counter()
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence, K0, K1)
-    return PairOutcome(image0, image1, matcher_name, matches, geometry, options, match_seconds,
-                       time.perf_counter() - start, K0, K1)
+    return PairOutcome(
+        image0,
+        image1,
+        matcher_name,
+        matches,
+        geometry,
+        options,
+        match_seconds,
+        time.perf_counter() - start,
+        K0,
+        K1,
+    )
 
 
 def summary_line(outcome: PairOutcome) -> str:
     geometry = outcome.geometry
-    fit = (f"{geometry.num_inliers} {geometry.model} inliers" if geometry.success
-           else f"no {geometry.model}: {geometry.reason}")
-    return (f"{len(outcome.matches)} matches ({outcome.matcher}, {outcome.match_seconds:.2f} s), "
-            f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms)")
+    fit = (
+        f"{geometry.num_inliers} {geometry.model} inliers"
+        if geometry.success
+        else f"no {geometry.model}: {geometry.reason}"
+    )
+    return (
+        f"{len(outcome.matches)} matches ({outcome.matcher}, {outcome.match_seconds:.2f} s), "
+        f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms)"
+    )
 
 
 def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height: int = 720):
@@ -76,8 +104,12 @@ def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height:
         matches = matches.subset(outcome.geometry.inliers)
     order = np.argsort(matches.confidence, kind="stable")
     canvas = render.draw_matches(
-        outcome.image0.rgb, outcome.image1.rgb, matches.kpts0[order], matches.kpts1[order],
-        render.confidence_colors(matches.confidence[order]), max_height=max_height,
+        outcome.image0.rgb,
+        outcome.image1.rgb,
+        matches.kpts0[order],
+        matches.kpts1[order],
+        render.confidence_colors(matches.confidence[order]),
+        max_height=max_height,
         text=f"{len(matches)} {'inlier ' if inliers_only else ''}matches",
     )
     return render.with_legend(canvas, render.legend_colorbar(canvas.shape[1], "confidence"))
@@ -89,8 +121,12 @@ def render_inliers(outcome: PairOutcome, max_height: int = 720) -> np.ndarray:
     inliers = geometry.inliers if geometry.success else np.zeros(len(outcome.matches), bool)
     order = np.argsort(inliers, kind="stable")  # outliers first, inliers on top
     canvas = render.draw_matches(
-        outcome.image0.rgb, outcome.image1.rgb, outcome.matches.kpts0[order],
-        outcome.matches.kpts1[order], render.inlier_colors(inliers[order]), max_height=max_height,
+        outcome.image0.rgb,
+        outcome.image1.rgb,
+        outcome.matches.kpts0[order],
+        outcome.matches.kpts1[order],
+        render.inlier_colors(inliers[order]),
+        max_height=max_height,
         text=f"{int(inliers.sum())} / {len(inliers)} inliers ({geometry.model})",
     )
     legend = render.legend_swatches(
@@ -112,8 +148,9 @@ def warped_views(outcome: PairOutcome) -> dict[str, np.ndarray]:
     if geometry.model == "essential":
         F = fundamental_from_essential(F, outcome.K0, outcome.K1)
     inliers = geometry.inliers
-    rectified = rectify_pair(image0, image1, F, outcome.matches.kpts0[inliers],
-                             outcome.matches.kpts1[inliers])
+    rectified = rectify_pair(
+        image0, image1, F, outcome.matches.kpts0[inliers], outcome.matches.kpts1[inliers]
+    )
     if rectified is None:
         return {}
     return {"rectified0": rectified[0], "rectified1": rectified[1]}

@@ -75,7 +75,7 @@ class Dataset:
 
 
 def parse_positions(text: str | None) -> list[int] | None:
-    """"1-10,12" -> [1, ..., 10, 12]; None or "" -> None (all pairs)."""
+    """ "1-10,12" -> [1, ..., 10, 12]; None or "" -> None (all pairs)."""
     if not text:
         return None
     positions: list[int] = []
@@ -139,7 +139,9 @@ def load_harvard(folder: Path, seed: int = 0) -> Dataset:
         height, width = cv2.imread(str(path1), cv2.IMREAD_UNCHANGED).shape[:2]
         rng = np.random.default_rng([seed, zlib.crc32(identifier.encode())])
         H = harvard_transform(width, height, rng)
-        pairs.append(EvalPair(identifier, _image(other, identifier), path1, H_0to1=H, synthetic_H1=H))
+        pairs.append(
+            EvalPair(identifier, _image(other, identifier), path1, H_0to1=H, synthetic_H1=H)
+        )
     return Dataset(f"harvard/{folder.name}", "corners", "affine", tuple(pairs))
 
 
@@ -152,6 +154,7 @@ def read_anhir_landmarks(path: Path) -> np.ndarray:
 
 def load_birl(table: Path) -> Dataset:
     """An ANHIR pair table (pairs-imgs-lnds_*.csv); source is image 0, target image 1."""
+
     def resolve(relative: str) -> Path:
         for base in (table.parent, table.parent.parent):
             if (base / relative).exists():
@@ -180,8 +183,9 @@ def load_birl(table: Path) -> Dataset:
                     diagonal1=float(diagonal),
                 )
             )
-    return Dataset(f"birl/{table.stem.removeprefix('pairs-imgs-lnds_')}", "landmarks", "affine",
-                   tuple(pairs))
+    return Dataset(
+        f"birl/{table.stem.removeprefix('pairs-imgs-lnds_')}", "landmarks", "affine", tuple(pairs)
+    )
 
 
 def _read_homography(path: Path) -> np.ndarray:
@@ -203,8 +207,11 @@ def load_oxford(folder: Path) -> Dataset:
         if not match:
             continue
         prefix, k = match[1], match[2]
-        stems = ([f"{prefix}_img1", f"{prefix}_img{k}"] if prefix
-                 else [f"{folder.name}1", f"{folder.name}{k}"])
+        stems = (
+            [f"{prefix}_img1", f"{prefix}_img{k}"]
+            if prefix
+            else [f"{folder.name}1", f"{folder.name}{k}"]
+        )
         pairs.append(
             EvalPair(
                 name=f"{prefix or folder.name}1-{k}",
@@ -236,8 +243,9 @@ def load_wxbs(folder: Path) -> Dataset:
 
 def _wxbs_scenes(folder: Path) -> list[Path]:
     """corrs.txt files in the folder, its scenes, or its categories' scenes."""
-    return sorted(p for pattern in ("corrs.txt", "*/corrs.txt", "*/*/corrs.txt")
-                  for p in folder.glob(pattern))
+    return sorted(
+        p for pattern in ("corrs.txt", "*/corrs.txt", "*/*/corrs.txt") for p in folder.glob(pattern)
+    )
 
 
 def _is_oxford(folder: Path) -> bool:

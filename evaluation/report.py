@@ -26,9 +26,13 @@ def format_table(summaries: Sequence[Summary], thresholds=THRESHOLDS) -> str:
         for s in summaries
     ]
     widths = [max(len(row[i]) for row in [headers, *rows]) for i in range(len(headers))]
-    lines = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w)
-                       for i, (cell, w) in enumerate(zip(row, widths, strict=True)))
-             for row in [headers, *rows]]
+    lines = [
+        "  ".join(
+            cell.ljust(w) if i < 2 else cell.rjust(w)
+            for i, (cell, w) in enumerate(zip(row, widths, strict=True))
+        )
+        for row in [headers, *rows]
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     rtre = [s for s in summaries if s.rtre]
     if rtre:
@@ -44,32 +48,65 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
     """One row per pair: matches, inliers, error, rTRE, time."""
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["dataset", "pair", "matcher", "num_matches", "num_inliers", "error_px",
-                         "rtre_mean", "rtre_median", "seconds", "reason"])
+        writer.writerow(
+            [
+                "dataset",
+                "pair",
+                "matcher",
+                "num_matches",
+                "num_inliers",
+                "error_px",
+                "rtre_mean",
+                "rtre_median",
+                "seconds",
+                "reason",
+            ]
+        )
         for r in results:
-            writer.writerow([
-                r.dataset, r.pair, r.matcher, r.num_matches, r.num_inliers, f"{r.error:.4f}",
-                "" if r.rtre is None else f"{r.rtre['mean']:.6f}",
-                "" if r.rtre is None else f"{r.rtre['median']:.6f}",
-                f"{r.seconds:.3f}", r.reason,
-            ])
+            writer.writerow(
+                [
+                    r.dataset,
+                    r.pair,
+                    r.matcher,
+                    r.num_matches,
+                    r.num_inliers,
+                    f"{r.error:.4f}",
+                    "" if r.rtre is None else f"{r.rtre['mean']:.6f}",
+                    "" if r.rtre is None else f"{r.rtre['median']:.6f}",
+                    f"{r.seconds:.3f}",
+                    r.reason,
+                ]
+            )
 
 
 def write_summary_csv(summaries: Sequence[Summary], path: Path, thresholds=THRESHOLDS) -> None:
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         rtre_keys = sorted({key for s in summaries if s.rtre for key in s.rtre})
-        writer.writerow(["dataset", "matcher", "pairs", *[f"SR@{t}" for t in thresholds],
-                         *[f"AUC@{t}" for t in thresholds], *[f"rTRE_{k}" for k in rtre_keys],
-                         "mean_seconds"])
+        writer.writerow(
+            [
+                "dataset",
+                "matcher",
+                "pairs",
+                *[f"SR@{t}" for t in thresholds],
+                *[f"AUC@{t}" for t in thresholds],
+                *[f"rTRE_{k}" for k in rtre_keys],
+                "mean_seconds",
+            ]
+        )
         for s in summaries:
             row = asdict(s)
-            writer.writerow([
-                s.dataset, s.matcher, s.pairs, *[f"{s.success[t]:.4f}" for t in thresholds],
-                *[f"{s.auc[t]:.4f}" for t in thresholds],
-                *[f"{row['rtre'][k]:.6f}" if s.rtre else "" for k in rtre_keys],
-                f"{s.mean_seconds:.3f}",
-            ])
+            writer.writerow(
+                [
+                    s.dataset,
+                    s.matcher,
+                    s.pairs,
+                    *[f"{s.success[t]:.4f}" for t in thresholds],
+                    *[f"{s.auc[t]:.4f}" for t in thresholds],
+                    *[f"{row['rtre'][k]:.6f}" if s.rtre else "" for k in rtre_keys],
+                    f"{s.mean_seconds:.3f}",
+                ]
+            )
 
 
 def plot_success_rates(results: Sequence[PairResult], path: Path, max_threshold: float = 30.0):
@@ -84,7 +121,9 @@ def plot_success_rates(results: Sequence[PairResult], path: Path, max_threshold:
     thresholds = np.linspace(0, max_threshold, 301)
     for axis, dataset in zip(axes.flat, datasets, strict=False):
         for matcher in dict.fromkeys(r.matcher for r in results if r.dataset == dataset):
-            errors = np.array([r.error for r in results if r.dataset == dataset and r.matcher == matcher])
+            errors = np.array(
+                [r.error for r in results if r.dataset == dataset and r.matcher == matcher]
+            )
             axis.plot(thresholds, [100 * np.mean(errors < t) for t in thresholds], label=matcher)
         axis.set_title(dataset, fontsize=10)
         axis.set_xlabel("error threshold (px)")
@@ -92,7 +131,7 @@ def plot_success_rates(results: Sequence[PairResult], path: Path, max_threshold:
         axis.set_ylim(-2, 102)
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
-    for axis in list(axes.flat)[len(datasets):]:
+    for axis in list(axes.flat)[len(datasets) :]:
         axis.set_visible(False)
     figure.tight_layout()
     figure.savefig(path, dpi=110)

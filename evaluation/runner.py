@@ -1,9 +1,9 @@
 """Score matchers on datasets with the paper's protocol.
 
 Per pair: match, fit the dataset's model with RANSAC (3 px, confidence 0.99999,
-2000 iterations, as evaluate_datasets.py; ``EstimatorOptions`` defaults), compute the protocol's error (inf when
-the fit fails). Per dataset and matcher: success rate and AUC at 5/10/20 px, and
-ANHIR rTRE statistics for landmark datasets.
+2000 iterations, as evaluate_datasets.py; the ``EstimatorOptions`` defaults),
+compute the protocol's error (inf when the fit fails). Per dataset and matcher:
+success rate and AUC at 5/10/20 px, and ANHIR rTRE statistics for landmark datasets.
 """
 
 from __future__ import annotations
@@ -64,7 +64,10 @@ def load_pair_images(pair: EvalPair) -> tuple[np.ndarray, np.ndarray]:
 
 
 def evaluate_pair(
-    matcher: Matcher, matcher_name: str, dataset: Dataset, pair: EvalPair,
+    matcher: Matcher,
+    matcher_name: str,
+    dataset: Dataset,
+    pair: EvalPair,
     options: EstimatorOptions | None = None,
 ) -> PairResult:
     """Match one pair and score it; ``options`` default to the paper's fit of the
@@ -89,8 +92,15 @@ def evaluate_pair(
             else float("inf")
         )
     return PairResult(
-        dataset.name, pair.name, matcher_name, len(matches), geometry.num_inliers,
-        error if np.isfinite(error) else float("inf"), geometry.reason, seconds, rtre,
+        dataset.name,
+        pair.name,
+        matcher_name,
+        len(matches),
+        geometry.num_inliers,
+        error if np.isfinite(error) else float("inf"),
+        geometry.reason,
+        seconds,
+        rtre,
     )
 
 
@@ -122,7 +132,10 @@ def summarize(results: Iterable[PairResult], thresholds=THRESHOLDS) -> list[Summ
         per_pair_rtre = [r.rtre for r in group if r.rtre is not None]
         summaries.append(
             Summary(
-                dataset, matcher, len(group), success_rates(errors, thresholds),
+                dataset,
+                matcher,
+                len(group),
+                success_rates(errors, thresholds),
                 exact_auc(errors, thresholds),
                 aggregate_rtre(per_pair_rtre) if per_pair_rtre else None,
                 float(np.mean([r.seconds for r in group])),

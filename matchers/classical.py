@@ -125,4 +125,3 @@ class AkazeMatcher(_OpenCVMatcher):
 
     def _detector(self):
         return cv2.AKAZE_create()
-

@@ -79,8 +79,16 @@ class EstimatorOptions:
 
     def fit(self, kpts0, kpts1, scores=None, K0=None, K1=None) -> Geometry:
         return estimate_geometry(
-            kpts0, kpts1, self.model, self.method, self.threshold, self.confidence,
-            self.max_iters, K0, K1, scores,
+            kpts0,
+            kpts1,
+            self.model,
+            self.method,
+            self.threshold,
+            self.confidence,
+            self.max_iters,
+            K0,
+            K1,
+            scores,
         )
 
 
@@ -123,7 +131,7 @@ def estimate_geometry(
         raise ValueError(f"kpts0 and kpts1 differ in length: {count} vs {len(kpts1)}")
     if count < MIN_MATCHES[model]:
         return Geometry.failure(
-            model, count, f"{count} matches; a {model} needs at least {MIN_MATCHES[model]}"
+            model, count, f"{count} matches; fitting a {model} needs at least {MIN_MATCHES[model]}"
         )
     if not (np.isfinite(kpts0).all() and np.isfinite(kpts1).all()):
         return Geometry.failure(model, count, "matches contain non-finite coordinates")
@@ -135,8 +143,15 @@ def estimate_geometry(
         order = np.argsort(-np.asarray(scores), kind="stable")
     try:
         matrix, mask = _fit(
-            kpts0[order], kpts1[order], model, METHODS[method], threshold, confidence, max_iters,
-            K0, K1,
+            kpts0[order],
+            kpts1[order],
+            model,
+            METHODS[method],
+            threshold,
+            confidence,
+            max_iters,
+            K0,
+            K1,
         )
     except cv2.error as error:
         return Geometry.failure(model, count, f"OpenCV could not fit a {model}: {error.err}")
@@ -150,24 +165,40 @@ def estimate_geometry(
 def _fit(kpts0, kpts1, model, flag, threshold, confidence, max_iters, K0, K1):
     if model == "similarity":
         matrix, mask = cv2.estimateAffinePartial2D(
-            kpts0, kpts1, method=flag, ransacReprojThreshold=threshold, maxIters=max_iters,
+            kpts0,
+            kpts1,
+            method=flag,
+            ransacReprojThreshold=threshold,
+            maxIters=max_iters,
             confidence=confidence,
         )
         return (None if matrix is None else as_3x3(matrix)), mask
     if model == "affine":
         matrix, mask = cv2.estimateAffine2D(
-            kpts0, kpts1, method=flag, ransacReprojThreshold=threshold, maxIters=max_iters,
+            kpts0,
+            kpts1,
+            method=flag,
+            ransacReprojThreshold=threshold,
+            maxIters=max_iters,
             confidence=confidence,
         )
         return (None if matrix is None else as_3x3(matrix)), mask
     if model == "homography":
         return cv2.findHomography(
-            kpts0, kpts1, method=flag, ransacReprojThreshold=threshold, maxIters=max_iters,
+            kpts0,
+            kpts1,
+            method=flag,
+            ransacReprojThreshold=threshold,
+            maxIters=max_iters,
             confidence=confidence,
         )
     if model == "fundamental":
         matrix, mask = cv2.findFundamentalMat(
-            kpts0, kpts1, method=flag, ransacReprojThreshold=threshold, confidence=confidence,
+            kpts0,
+            kpts1,
+            method=flag,
+            ransacReprojThreshold=threshold,
+            confidence=confidence,
             maxIters=max_iters,
         )
         return (None if matrix is None or matrix.shape != (3, 3) else matrix), mask
@@ -178,15 +209,22 @@ def _fit_essential(kpts0, kpts1, flag, threshold, confidence, max_iters, K0, K1)
     normalised0, normalised1 = normalise(kpts0, K0), normalise(kpts1, K1)
     focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
     stacked, mask = cv2.findEssentialMat(
-        normalised0, normalised1, np.eye(3), method=flag, prob=confidence,
-        threshold=threshold / focal, maxIters=max_iters,
+        normalised0,
+        normalised1,
+        np.eye(3),
+        method=flag,
+        prob=confidence,
+        threshold=threshold / focal,
+        maxIters=max_iters,
     )
     if stacked is None or mask is None:
         return None, mask
     # Several solutions may come back stacked; keep the one most points see in front.
     best, best_count = None, -1
     for candidate in np.split(stacked, len(stacked) // 3):
-        count, _, _, _ = cv2.recoverPose(candidate, normalised0, normalised1, np.eye(3), mask=mask.copy())
+        count, _, _, _ = cv2.recoverPose(
+            candidate, normalised0, normalised1, np.eye(3), mask=mask.copy()
+        )
         if count > best_count:
             best, best_count = candidate, count
     return best, mask
@@ -199,7 +237,11 @@ def normalise(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def relative_pose(
-    E: np.ndarray, kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+    E: np.ndarray,
+    kpts0: np.ndarray,
+    kpts1: np.ndarray,
+    K0: np.ndarray,
+    K1: np.ndarray,
     inliers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rotation R (3x3), unit translation t (3,) with X1 = R X0 + t, and the (N,) bool
@@ -246,8 +288,12 @@ def warp_image(
         (H1, W1[, C]) array, zero where image 0 does not reach.
     """
     return cv2.warpPerspective(
-        image0, as_3x3(H_0to1), tuple(int(v) for v in size1), flags=interpolation,
-        borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+        image0,
+        as_3x3(H_0to1),
+        tuple(int(v) for v in size1),
+        flags=interpolation,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
     )
 
 
@@ -258,7 +304,9 @@ def fundamental_from_essential(E: np.ndarray, K0: np.ndarray, K1: np.ndarray) ->
 
 def epipolar_lines(points0: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(N, 3) lines a x + b y + c = 0 in image 1, normalised so a^2 + b^2 = 1."""
-    homogeneous = np.hstack([np.asarray(points0, np.float64).reshape(-1, 2), np.ones((len(points0), 1))])
+    homogeneous = np.hstack(
+        [np.asarray(points0, np.float64).reshape(-1, 2), np.ones((len(points0), 1))]
+    )
     lines = homogeneous @ np.asarray(F, np.float64).T
     return lines / np.maximum(np.linalg.norm(lines[:, :2], axis=1, keepdims=True), 1e-12)
 

@@ -30,7 +30,9 @@ def corner_error(
     return _finite_mean(distances)
 
 
-def transfer_errors(H_est: np.ndarray | None, points0: np.ndarray, points1: np.ndarray) -> np.ndarray:
+def transfer_errors(
+    H_est: np.ndarray | None, points0: np.ndarray, points1: np.ndarray
+) -> np.ndarray:
     """(N,) distances between image-1 landmarks and image-0 landmarks mapped by the estimate."""
     points1 = np.asarray(points1, np.float64).reshape(-1, 2)
     if H_est is None:

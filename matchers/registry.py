@@ -55,14 +55,42 @@ def _entries(*infos: MatcherInfo) -> Mapping[str, MatcherInfo]:
 
 
 REGISTRY: Mapping[str, MatcherInfo] = _entries(
-    MatcherInfo("sift", "SIFT", "sparse", False, "matchers.classical:SiftMatcher", {},
-                "Difference-of-Gaussians keypoints, SIFT descriptors, ratio test + mutual NN."),
-    MatcherInfo("rootsift", "RootSIFT", "sparse", False, "matchers.classical:SiftMatcher",
-                {"root_sift": True}, "SIFT with Hellinger-normalised descriptors."),
-    MatcherInfo("orb", "ORB", "sparse", False, "matchers.classical:OrbMatcher", {},
-                "FAST corners with rotated BRIEF, Hamming distance."),
-    MatcherInfo("akaze", "AKAZE", "sparse", False, "matchers.classical:AkazeMatcher", {},
-                "Nonlinear scale space with binary M-LDB descriptors."),
+    MatcherInfo(
+        "sift",
+        "SIFT",
+        "sparse",
+        False,
+        "matchers.classical:SiftMatcher",
+        {},
+        "Difference-of-Gaussians keypoints, SIFT descriptors, ratio test + mutual NN.",
+    ),
+    MatcherInfo(
+        "rootsift",
+        "RootSIFT",
+        "sparse",
+        False,
+        "matchers.classical:SiftMatcher",
+        {"root_sift": True},
+        "SIFT with Hellinger-normalised descriptors.",
+    ),
+    MatcherInfo(
+        "orb",
+        "ORB",
+        "sparse",
+        False,
+        "matchers.classical:OrbMatcher",
+        {},
+        "FAST corners with rotated BRIEF, Hamming distance.",
+    ),
+    MatcherInfo(
+        "akaze",
+        "AKAZE",
+        "sparse",
+        False,
+        "matchers.classical:AkazeMatcher",
+        {},
+        "Nonlinear scale space with binary M-LDB descriptors.",
+    ),
 )
 
 

@@ -26,14 +26,18 @@ def as_rgb(image: np.ndarray) -> np.ndarray:
 
 
 def grey(image: np.ndarray) -> np.ndarray:
-    return image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
+    return (
+        image
+        if image.ndim == 2
+        else cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
+    )
 
 
 def colormap(values: np.ndarray, low: float = 0.0, high: float = 1.0) -> np.ndarray:
     """(N,) values -> (N, 3) uint8 RGB on the viridis scale between ``low`` and ``high``."""
     scaled = np.clip((np.asarray(values, np.float64) - low) / max(high - low, 1e-12), 0, 1)
-    indices = np.round(scaled * 255).astype(np.uint8).reshape(-1, 1)
-    return cv2.applyColorMap(indices, cv2.COLORMAP_VIRIDIS)[:, 0, ::-1].copy()
+    table = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)
+    return table[np.round(scaled * 255).astype(np.uint8).reshape(-1), 0, ::-1].copy()
 
 
 def confidence_colors(confidence: np.ndarray) -> np.ndarray:
@@ -129,9 +133,11 @@ def put_label(canvas: np.ndarray, text: str, origin: tuple[int, int], scale: flo
 
 
 def legend_colorbar(width: int, label: str, low: float = 0.0, high: float = 1.0) -> np.ndarray:
-    """A (40, width, 3) strip: the viridis bar from ``low`` to ``high`` with its label."""
+    """A (40, width, 3) strip: the viridis bar from ``low`` to ``high`` with its label
+    (drawn at least 320 wide; ``with_legend`` fits it to the canvas)."""
+    width = max(width, 320)
     strip = np.full((40, width, 3), 255, np.uint8)
-    bar_left, bar_right = 120, max(width - 60, 160)
+    bar_left, bar_right = 120, width - 60
     bar = colormap(np.linspace(low, high, bar_right - bar_left), low, high)
     strip[8:24, bar_left:bar_right] = bar[None]
     _dark_text(strip, label, (6, 22))
@@ -141,7 +147,8 @@ def legend_colorbar(width: int, label: str, low: float = 0.0, high: float = 1.0)
 
 
 def legend_swatches(width: int, entries: list[tuple[tuple[int, int, int], str]]) -> np.ndarray:
-    """A (28, width, 3) strip of coloured squares with their labels."""
+    """A (28, width, 3) strip of coloured squares with their labels (at least 320 wide)."""
+    width = max(width, 320)
     strip = np.full((28, width, 3), 255, np.uint8)
     x = 6
     for color, label in entries:
@@ -154,7 +161,9 @@ def legend_swatches(width: int, entries: list[tuple[tuple[int, int, int], str]])
 def with_legend(canvas: np.ndarray, legend: np.ndarray) -> np.ndarray:
     """The canvas with a legend strip appended below."""
     if legend.shape[1] != canvas.shape[1]:
-        legend = cv2.resize(legend, (canvas.shape[1], legend.shape[0]), interpolation=cv2.INTER_AREA)
+        legend = cv2.resize(
+            legend, (canvas.shape[1], legend.shape[0]), interpolation=cv2.INTER_AREA
+        )
     return np.vstack([canvas, legend])
 
 
@@ -219,11 +228,12 @@ def fuse(mode: str, warped0: np.ndarray, image1: np.ndarray, **params) -> np.nda
     try:
         function = FUSION_MODES[mode]
     except KeyError:
-        raise ValueError(f"unknown fusion mode {mode!r}; choose one of {list(FUSION_MODES)}") from None
+        raise ValueError(
+            f"unknown fusion mode {mode!r}; choose one of {list(FUSION_MODES)}"
+        ) from None
     return function(warped0, image1, **params)
 
 
 def warp_onto(image0: np.ndarray, image1: np.ndarray, H_0to1: np.ndarray) -> np.ndarray:
     """Image 0 resampled onto image 1's grid (RGB), black outside image 0."""
     return warp_image(as_rgb(image0), H_0to1, (image1.shape[1], image1.shape[0]))
-

@@ -32,9 +32,15 @@ def tiff_bytes(*pages: np.ndarray, **write) -> bytes:
 
 def png_header_only(width: int, height: int) -> bytes:
     """A PNG whose header claims width x height, with no pixel data."""
+
     def chunk(kind: bytes, payload: bytes) -> bytes:
-        return struct.pack(">I", len(payload)) + kind + payload + struct.pack(
-            ">I", zlib.crc32(kind + payload))
+        return (
+            struct.pack(">I", len(payload))
+            + kind
+            + payload
+            + struct.pack(">I", zlib.crc32(kind + payload))
+        )
+
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b"")
 
@@ -114,7 +120,9 @@ def test_planar_rgb_tiff_is_channels_last():
     np.testing.assert_array_equal(image.rgb, RGB)
 
 
-@pytest.mark.parametrize("fmt,kwargs", [("BMP", {}), ("WEBP", {"lossless": True}), ("JPEG", {"quality": 95})])
+@pytest.mark.parametrize(
+    "fmt,kwargs", [("BMP", {}), ("WEBP", {"lossless": True}), ("JPEG", {"quality": 95})]
+)
 def test_other_formats(fmt, kwargs):
     smooth = np.dstack([np.tile(np.linspace(0, 255, 40), (30, 1))] * 3).astype(np.uint8)
     image = load_image(encoded(Image.fromarray(smooth), fmt, **kwargs))
@@ -139,6 +147,7 @@ def test_display_of_many_channels_keeps_first_three():
 
 
 # Refused inputs: one test per case, each with a message for the user.
+
 
 def test_refuses_text_file(tmp_path):
     path = tmp_path / "notes.png"

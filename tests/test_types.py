@@ -23,9 +23,11 @@ def test_arrays_are_private_readonly_float32_copies():
 
 @pytest.mark.parametrize(
     "kpts0,kpts1,confidence",
-    [(np.zeros((3, 2)), np.zeros((2, 2)), np.zeros(3)),
-     (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)),
-     (np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(4))],
+    [
+        (np.zeros((3, 2)), np.zeros((2, 2)), np.zeros(3)),
+        (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)),
+        (np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(4)),
+    ],
 )
 def test_rejects_inconsistent_shapes(kpts0, kpts1, confidence):
     with pytest.raises(ValueError):
