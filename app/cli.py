@@ -11,7 +11,7 @@ import numpy as np
 
 from matchers.geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, load_image
-from matchers.registry import DEFAULT_MATCHER, REGISTRY, create_matcher
+from matchers.registry import DEFAULT_MATCHER, REGISTRY, create_matcher, markdown_table
 
 
 def _intrinsics(text: str | None) -> np.ndarray | None:
@@ -137,7 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for pairs.csv, summary.csv, success_rate.png",
     )
 
-    commands.add_parser("list", help="list the registered matchers and their options")
+    listing = commands.add_parser("list", help="list the registered matchers and their options")
+    listing.add_argument("--markdown", action="store_true", help="print the docs table")
     return parser
 
 
@@ -213,7 +214,10 @@ def run_eval(args) -> int:
     return 0
 
 
-def run_list(_args) -> int:
+def run_list(args) -> int:
+    if args.markdown:
+        print(markdown_table())
+        return 0
     for info in REGISTRY.values():
         weights = "needs weights" if info.needs_weights else "no weights needed"
         print(f"{info.name:10s} {info.display_name} ({info.kind}, {weights}): {info.description}")

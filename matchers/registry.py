@@ -106,6 +106,18 @@ def create_matcher(name: str, **overrides: Any) -> Matcher:
     return get_info(name).create(**overrides)
 
 
+def markdown_table() -> str:
+    """The docs table of matchers (the README embeds this text; a test keeps it in sync)."""
+    lines = ["| name | matcher | kind | weights | description |", "|---|---|---|---|---|"]
+    for info in REGISTRY.values():
+        weights = "needs a checkpoint" if info.needs_weights else "none"
+        lines.append(
+            f"| `{info.name}` | {info.display_name} | {info.kind} | {weights} | "
+            f"{info.description} |"
+        )
+    return "\n".join(lines)
+
+
 class MatcherCache:
     """A small thread-safe LRU of built matchers, keyed by name and options.
 
