@@ -137,6 +137,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for pairs.csv, summary.csv, success_rate.png",
     )
 
+    serve = commands.add_parser("serve", help="start the browser app on this machine")
+    serve.add_argument(
+        "--host", default="127.0.0.1", help="interface to bind (default: local only)"
+    )
+    serve.add_argument("--port", type=int, default=7860)
+    serve.add_argument("--auth", metavar="USER:PASSWORD", help="require a login")
+    serve.add_argument("--max-upload-mb", type=int, default=200, help="largest accepted upload")
+    serve.add_argument("--concurrency", type=int, default=2, help="requests computed at once")
+    serve.add_argument(
+        "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
+    )
+
     listing = commands.add_parser("list", help="list the registered matchers and their options")
     listing.add_argument("--markdown", action="store_true", help="print the docs table")
     return parser
@@ -214,6 +226,13 @@ def run_eval(args) -> int:
     return 0
 
 
+def run_serve(args) -> int:
+    from .server import launch
+
+    launch(args.host, args.port, args.auth, args.max_upload_mb, args.concurrency, args.max_pixels)
+    return 0
+
+
 def run_list(args) -> int:
     if args.markdown:
         print(markdown_table())
@@ -227,10 +246,10 @@ def run_list(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"match": run_match, "eval": run_eval, "list": run_list}
+    handlers = {"match": run_match, "eval": run_eval, "serve": run_serve, "list": run_list}
     try:
         return handlers[args.command](args)
-    except (ImageLoadError, ValueError, FileNotFoundError) as error:
+    except (ImageLoadError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 
 import pytest
+
+os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before any test imports gradio
 
 DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -18,3 +21,16 @@ def data_dir() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"development data not found at {DATA}")
     return DATA
+
+
+@pytest.fixture(scope="session")
+def app_url():
+    """The app served in this process on a free local port, as ``matchanything serve`` does."""
+    from app.server import launch
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    demo = launch(port=port, block=False)
+    yield demo.local_url
+    demo.close()

@@ -21,3 +21,33 @@ def textured_image(height: int = 240, width: int = 320, seed: int = 0) -> np.nda
             cv2.rectangle(image, centre, corner, colour, -1)
     noise = rng.normal(0, 12, image.shape)
     return np.clip(cv2.GaussianBlur(image, (3, 3), 0) + noise, 0, 255).astype(np.uint8)
+
+
+def write_pair(folder, width: int = 640, height: int = 480, seed: int = 5, dtype=np.uint8):
+    """A textured image and its copy under a known similarity, saved as PNG (uint8) or
+    TIFF (uint16); returns (path0, path1, H_0to1)."""
+    import tifffile
+    from PIL import Image
+
+    from matchers.geometry import warp_image
+
+    angle = np.radians(8.0)
+    H = np.array(
+        [
+            [0.95 * np.cos(angle), -0.95 * np.sin(angle), 30.0],
+            [0.95 * np.sin(angle), 0.95 * np.cos(angle), 10.0],
+            [0, 0, 1],
+        ]
+    )
+    image0 = textured_image(height, width, seed)
+    image1 = warp_image(image0, H, (width, height))
+    paths = []
+    for index, image in enumerate((image0, image1)):
+        if dtype == np.uint16:
+            path = folder / f"pair{seed}_{index}.tif"
+            tifffile.imwrite(path, image[..., 0].astype(np.uint16) * 64 + 3000)
+        else:
+            path = folder / f"pair{seed}_{index}.png"
+            Image.fromarray(image).save(path)
+        paths.append(path)
+    return paths[0], paths[1], H

@@ -1,0 +1,336 @@
+"""The Gradio app: upload or pick a pair, match, inspect, warp, fuse, export.
+
+Layout and wiring only; the work is done by ``pipeline``, ``views`` and ``export``.
+Each user's result lives in that browser session's ``gr.State``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import shutil
+import tempfile
+from pathlib import Path
+
+import gradio as gr
+
+from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
+from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
+from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+
+from . import views
+from .export import transform_json
+from .pipeline import PairOutcome, match_pair, reestimate
+
+EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
+APP_MODELS = ("affine", "similarity", "homography", "fundamental")
+FUSION_MODES = [
+    ("Blend", "blend"),
+    ("Checkerboard", "checkerboard"),
+    ("Difference", "difference"),
+    ("False colour", "false_colour"),
+    ("Edges", "edges"),
+]
+log = logging.getLogger(__name__)
+
+
+def user_errors(handler):
+    """Turn every failure into a readable message in the UI; the server keeps serving."""
+
+    @functools.wraps(handler)
+    def wrapper(*args, **kwargs):
+        try:
+            return handler(*args, **kwargs)
+        except gr.Error:
+            raise
+        except (ImageLoadError, ValueError) as error:
+            raise gr.Error(str(error)) from error
+        except MemoryError as error:
+            raise gr.Error(
+                "Out of memory: lower the matching resolution or use smaller images."
+            ) from error
+        except Exception as error:  # noqa: BLE001 - any bug must still leave a message, not a dead UI
+            log.exception("handler %s failed", handler.__name__)
+            raise gr.Error(
+                f"Unexpected error ({type(error).__name__}: {error}); "
+                "details are in the server log."
+            ) from error
+
+    return wrapper
+
+
+def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
+    """(label, image0 path, image1 path) of the bundled gallery."""
+    manifest = folder / "pairs.json"
+    if not manifest.exists():
+        return []
+    return [
+        (p["label"], str(folder / p["image0"]), str(folder / p["image1"]))
+        for p in json.loads(manifest.read_text())
+    ]
+
+
+def _remove_folder(folder: str | None) -> None:
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def build_demo(
+    cache: MatcherCache | None = None,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    examples_dir: Path = EXAMPLES_DIR,
+) -> gr.Blocks:
+    """The app. ``cache`` holds built matchers across sessions (one per process)."""
+    cache = cache or MatcherCache()
+
+    def load(path: str | None, which: str) -> LoadedImage:
+        if not path:
+            raise gr.Error(f"Upload image {which} first (or pick an example).")
+        return load_image(path, name=Path(path).name, max_pixels=max_pixels)
+
+    @user_errors
+    def on_preview(path):
+        return None if not path else views.for_display(load(path, "").rgb)
+
+    def render(outcome: PairOutcome, inliers_only, fusion_mode, alpha, tile):
+        return (
+            outcome,
+            views.info_markdown(outcome),
+            views.matches_view(outcome, inliers_only),
+            views.warped_view(outcome),
+            views.fusion_view(outcome, fusion_mode, alpha, tile),
+            transform_json(outcome),
+            None,  # a previous export no longer matches: clear it
+        )
+
+    @user_errors
+    def on_match(
+        path0,
+        path1,
+        matcher,
+        resize,
+        match_threshold,
+        max_matches,
+        model,
+        method,
+        threshold,
+        inliers_only,
+        fusion_mode,
+        alpha,
+        tile,
+        progress=gr.Progress(),
+    ):
+        progress(0.05, desc="Loading images")
+        image0, image1 = load(path0, "0"), load(path1, "1")
+        progress(0.15, desc=f"Matching with {REGISTRY[matcher].display_name}")
+        built = cache.get(
+            matcher,
+            resize_max=int(resize),
+            match_threshold=float(match_threshold),
+            max_matches=int(max_matches) or None,
+        )
+        outcome = match_pair(
+            image0, image1, built, matcher, EstimatorOptions(model, method, float(threshold))
+        )
+        progress(0.85, desc="Rendering")
+        return render(outcome, inliers_only, fusion_mode, alpha, tile)
+
+    @user_errors
+    def on_reestimate(outcome, model, method, threshold, inliers_only, fusion_mode, alpha, tile):
+        if outcome is None:
+            raise gr.Error("Match a pair first; re-estimating reuses its matches.")
+        outcome = reestimate(outcome, EstimatorOptions(model, method, float(threshold)))
+        return render(outcome, inliers_only, fusion_mode, alpha, tile)
+
+    @user_errors
+    def on_inliers_only(outcome, inliers_only):
+        return None if outcome is None else views.matches_view(outcome, inliers_only)
+
+    @user_errors
+    def on_fusion(outcome, fusion_mode, alpha, tile):
+        return None if outcome is None else views.fusion_view(outcome, fusion_mode, alpha, tile)
+
+    @user_errors
+    def on_export(outcome, previous_folder):
+        if outcome is None:
+            raise gr.Error("Match a pair first; there is nothing to export yet.")
+        _remove_folder(previous_folder)
+        folder = tempfile.mkdtemp(prefix="matchanything-export-")
+        stem = f"{Path(outcome.image0.name).stem}__{Path(outcome.image1.name).stem}"
+        path = Path(folder) / f"matchanything_{stem}.zip"
+        path.write_bytes(views.export_zip(outcome))
+        return str(path), folder
+
+    def on_model(model, method):
+        choices = list(SUPPORTED_METHODS[model])
+        return gr.Dropdown(choices=choices, value=method if method in choices else "ransac")
+
+    with gr.Blocks(
+        title="MatchAnything Studio", analytics_enabled=False, delete_cache=(900, 3600)
+    ) as demo:
+        outcome_state = gr.State(None)
+        export_folder = gr.State(None, delete_callback=_remove_folder)
+        gr.Markdown("## MatchAnything Studio — cross-modality image matching")
+        with gr.Tab("Match"):
+            with gr.Row():
+                with gr.Column(scale=2):
+                    with gr.Row():
+                        file0 = gr.File(label="Image 0 (source / moving)", elem_id="file0")
+                        file1 = gr.File(label="Image 1 (target / fixed)", elem_id="file1")
+                    with gr.Row():
+                        preview0 = gr.Image(
+                            label="Image 0", interactive=False, height=200, elem_id="preview0"
+                        )
+                        preview1 = gr.Image(
+                            label="Image 1", interactive=False, height=200, elem_id="preview1"
+                        )
+                    with gr.Row():
+                        match_button = gr.Button("Match", variant="primary", elem_id="match")
+                        reestimate_button = gr.Button("Re-estimate", elem_id="reestimate")
+                    pairs = example_pairs(examples_dir)
+                    if pairs:
+                        gr.Examples(
+                            [[p0, p1] for _, p0, p1 in pairs],
+                            inputs=[file0, file1],
+                            example_labels=[label for label, _, _ in pairs],
+                            label="Examples",
+                        )
+                    with gr.Accordion("Matching", open=True):
+                        matcher = gr.Dropdown(
+                            [
+                                (f"{i.display_name} ({i.kind})", name)
+                                for name, i in REGISTRY.items()
+                            ],
+                            value=DEFAULT_MATCHER,
+                            label="Matcher",
+                            elem_id="matcher",
+                        )
+                        resize = gr.Slider(
+                            256,
+                            2560,
+                            value=1600,
+                            step=32,
+                            label="Matching resolution (longest edge, px)",
+                        )
+                        match_threshold = gr.Slider(
+                            0.0,
+                            1.0,
+                            value=0.0,
+                            step=0.01,
+                            label="Match threshold (minimum confidence)",
+                        )
+                        max_matches = gr.Number(
+                            2000, precision=0, minimum=0, label="Maximum matches (0 = all)"
+                        )
+                    with gr.Accordion("Geometry", open=True):
+                        model = gr.Radio(
+                            list(APP_MODELS),
+                            value="affine",
+                            label="Geometric model",
+                            elem_id="model",
+                        )
+                        method = gr.Dropdown(
+                            list(SUPPORTED_METHODS["affine"]),
+                            value="ransac",
+                            label="Robust method",
+                            elem_id="method",
+                        )
+                        threshold = gr.Slider(
+                            0.5, 20.0, value=3.0, step=0.5, label="Inlier threshold (px)"
+                        )
+                with gr.Column(scale=3):
+                    info = gr.Markdown(
+                        "Upload two images or pick an example, then press **Match**.",
+                        label="Summary",
+                        elem_id="info",
+                    )
+                    inliers_only = gr.Checkbox(False, label="Inliers only", elem_id="inliers_only")
+                    matches_image = gr.Image(
+                        label="Matches, coloured by confidence",
+                        format="png",
+                        interactive=False,
+                        elem_id="matches",
+                    )
+                    with gr.Row():
+                        warped_image = gr.Image(
+                            label="Image 0 warped onto image 1",
+                            format="png",
+                            interactive=False,
+                            elem_id="warped",
+                        )
+                        fusion_image = gr.Image(
+                            label="Fusion of warped image 0 and image 1",
+                            format="png",
+                            interactive=False,
+                            elem_id="fusion",
+                        )
+                    fusion_mode = gr.Radio(
+                        FUSION_MODES, value="blend", label="Fusion mode", elem_id="fusion_mode"
+                    )
+                    with gr.Row():
+                        alpha = gr.Slider(
+                            0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
+                        )
+                        tile = gr.Slider(8, 256, value=64, step=8, label="Checkerboard: tile (px)")
+                    with gr.Accordion("Transform", open=False):
+                        transform = gr.JSON(label="Transform", elem_id="transform")
+                    with gr.Row():
+                        export_button = gr.Button("Export zip", elem_id="export")
+                        export_file = gr.File(
+                            label="Download", interactive=False, elem_id="export_file"
+                        )
+
+        file0.change(on_preview, file0, preview0, api_visibility="private")
+        file1.change(on_preview, file1, preview1, api_visibility="private")
+        model.change(on_model, [model, method], method, api_visibility="private")
+        view_inputs = [inliers_only, fusion_mode, alpha, tile]
+        outputs = [
+            outcome_state,
+            info,
+            matches_image,
+            warped_image,
+            fusion_image,
+            transform,
+            export_file,
+        ]
+        match_button.click(
+            on_match,
+            [
+                file0,
+                file1,
+                matcher,
+                resize,
+                match_threshold,
+                max_matches,
+                model,
+                method,
+                threshold,
+                *view_inputs,
+            ],
+            outputs,
+            api_name="match",
+        )
+        reestimate_button.click(
+            on_reestimate,
+            [outcome_state, model, method, threshold, *view_inputs],
+            outputs,
+            api_name="reestimate",
+        )
+        inliers_only.change(
+            on_inliers_only, [outcome_state, inliers_only], matches_image, api_visibility="private"
+        )
+        for control in (fusion_mode, alpha, tile):
+            control.change(
+                on_fusion,
+                [outcome_state, fusion_mode, alpha, tile],
+                fusion_image,
+                api_visibility="private",
+            )
+        export_button.click(
+            on_export,
+            [outcome_state, export_folder],
+            [export_file, export_folder],
+            api_name="export",
+        )
+    return demo

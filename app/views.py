@@ -1,0 +1,85 @@
+"""What the app shows for a matched pair: display-sized renderings and text.
+
+No gradio here: the UI module wires these to widgets, the tests call them directly.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+
+import numpy as np
+
+from matchers import render
+from matchers.geometry import MIN_MATCHES
+from matchers.resize import resize_longest_edge
+
+from . import pipeline
+from .export import export_files
+from .pipeline import PairOutcome
+
+DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
+MATCHES_MAX_HEIGHT = 720
+
+
+def for_display(image: np.ndarray | None) -> np.ndarray | None:
+    return None if image is None else resize_longest_edge(image, DISPLAY_MAX_EDGE).image
+
+
+def matches_view(outcome: PairOutcome, inliers_only: bool) -> np.ndarray:
+    return pipeline.render_matches(outcome, inliers_only, max_height=MATCHES_MAX_HEIGHT)
+
+
+def warped_view(outcome: PairOutcome) -> np.ndarray | None:
+    """Image 0 warped onto image 1, or both rectified side by side (F)."""
+    views = pipeline.warped_views(outcome)
+    if "warped" in views:
+        return for_display(views["warped"])
+    if "rectified0" in views:
+        canvas, _, _ = render.side_by_side(views["rectified0"], views["rectified1"])
+        return for_display(canvas)
+    return None
+
+
+def fusion_view(outcome: PairOutcome, mode: str, alpha: float, tile: int) -> np.ndarray | None:
+    params = {"blend": {"alpha": alpha}, "checkerboard": {"tile": int(tile)}}.get(mode, {})
+    return for_display(pipeline.fusion(outcome, mode, **params))
+
+
+def info_markdown(outcome: PairOutcome) -> str:
+    """Counts, timings and the fit's outcome, for the results panel."""
+    geometry, image0, image1 = outcome.geometry, outcome.image0, outcome.image1
+    lines = [
+        f"**{len(outcome.matches)} matches** with `{outcome.matcher}` in "
+        f"{outcome.match_seconds:.2f} s",
+        f"image 0: {image0.name} ({image0.width}×{image0.height}, {image0.original.dtype}) · "
+        f"image 1: {image1.name} ({image1.width}×{image1.height}, {image1.original.dtype})",
+    ]
+    if geometry.success:
+        lines.append(
+            f"**{geometry.num_inliers} inliers** of the {geometry.model} fit "
+            f"({outcome.options.method}, {outcome.options.threshold:g} px) in "
+            f"{outcome.estimate_seconds * 1000:.0f} ms"
+        )
+        if geometry.num_inliers < reliable_inliers(geometry.model):
+            lines.append(
+                f"⚠ Only {geometry.num_inliers} inliers (a {geometry.model} needs "
+                f"{MIN_MATCHES[geometry.model]}): treat this transform as unreliable."
+            )
+    else:
+        lines.append(f"**No {geometry.model}**: {geometry.reason}")
+    return "\n\n".join(lines)
+
+
+def reliable_inliers(model: str) -> int:
+    """Fewer inliers than this barely over-determine the model: warn the user."""
+    return max(2 * MIN_MATCHES[model], 8)
+
+
+def export_zip(outcome: PairOutcome) -> bytes:
+    """Every export of the pair in one zip (matches, transform, full-resolution images)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in export_files(outcome).items():
+            archive.writestr(name, data)
+    return buffer.getvalue()

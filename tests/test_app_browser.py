@@ -1,0 +1,138 @@
+"""Tier 4: the app in Debian's Chromium driven by Playwright, with no outbound traffic."""
+
+import csv
+import io
+import re
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import sync_playwright
+from synthetic import write_pair
+
+pytestmark = pytest.mark.browser
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
+]
+LOCAL = (
+    "http://127.0.0.1",
+    "http://localhost",
+    "ws://127.0.0.1",
+    "ws://localhost",
+    "data:",
+    "blob:",
+)
+SCREENSHOTS = Path(__file__).resolve().parents[1] / "out" / "screenshots"
+
+
+@pytest.fixture
+def page(app_url):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    outside: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
+        page = browser.new_page(viewport={"width": 1500, "height": 1400}, accept_downloads=True)
+
+        def route(request_route):
+            if request_route.request.url.startswith(LOCAL):
+                request_route.continue_()
+            else:
+                outside.append(request_route.request.url)
+                request_route.abort()
+
+        page.route("**/*", route)
+        page.goto(app_url, wait_until="load")
+        yield page
+        browser.close()
+    assert outside == [], f"the page tried to reach {outside}"
+
+
+def info_text(page) -> str:
+    return page.locator("#info").inner_text()
+
+
+def wait_for_info(page, pattern: str, timeout: float = 60_000) -> re.Match:
+    page.wait_for_function(
+        "p => new RegExp(p).test(document.querySelector('#info').innerText)",
+        arg=pattern,
+        timeout=timeout,
+    )
+    return re.search(pattern, info_text(page))
+
+
+def image_src(page, element_id: str) -> str:
+    locator = page.locator(f"#{element_id} img").first
+    locator.wait_for()
+    return locator.get_attribute("src")
+
+
+def test_match_reestimate_overlays_and_export(page, tmp_path):
+    path0, path1, _ = write_pair(tmp_path, 640, 480)
+    page.locator("#file0 input[type=file]").set_input_files(str(path0))
+    page.locator("#file1 input[type=file]").set_input_files(str(path1))
+    page.locator("#preview0 img").first.wait_for()
+    page.locator("#preview1 img").first.wait_for()
+
+    start = time.perf_counter()
+    page.locator("#match").click()
+    found = wait_for_info(page, r"(\d+) matches with sift")
+    page.locator("#matches img").first.wait_for()
+    print(f"click to first result (sift, 640x480): {time.perf_counter() - start:.2f} s")
+    count = int(found[1])
+    assert count > 50
+    assert "affine fit" in info_text(page)
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOTS / "match.png"), full_page=True)
+
+    page.locator("#model").get_by_text("homography").click()
+    page.locator("#reestimate").click()
+    inliers = int(wait_for_info(page, r"(\d+) inliers of the homography fit")[1])
+    assert f"{count} matches" in info_text(page)  # the matches were kept, not recomputed
+
+    before = image_src(page, "matches")
+    page.locator("#inliers_only").click()
+    page.wait_for_function(
+        "b => document.querySelector('#matches img').getAttribute('src') !== b", arg=before
+    )
+
+    for mode in ("Checkerboard", "Difference", "False colour", "Edges"):
+        before = image_src(page, "fusion")
+        page.locator("#fusion_mode").get_by_text(mode, exact=True).click()
+        page.wait_for_function(
+            "b => document.querySelector('#fusion img').getAttribute('src') !== b", arg=before
+        )
+    page.screenshot(path=str(SCREENSHOTS / "overlays.png"), full_page=True)
+
+    page.locator("#export").click()
+    link = page.locator("#export_file a").first
+    link.wait_for(timeout=60_000)
+    with page.expect_download() as download_info:
+        link.click()
+    archive = zipfile.ZipFile(download_info.value.path())
+    rows = list(csv.DictReader(io.StringIO(archive.read("matches.csv").decode())))
+    assert len(rows) == count
+    assert sum(int(r["inlier"]) for r in rows) == inliers
+    assert {"transform.json", "warped.png", "fusion_checkerboard.png"} <= set(archive.namelist())
+
+
+def test_example_gallery_and_a_bad_upload(page, tmp_path):
+    page.get_by_text("Histology: synthetic tissue, affine").click()
+    page.locator("#preview1 img").first.wait_for()
+    page.locator("#match").click()
+    wait_for_info(page, r"\d+ inliers of the affine fit")
+    bad = tmp_path / "bad.png"
+    bad.write_text("definitely not a PNG")
+    page.locator("#file0 button[aria-label='Clear']").click()
+    page.locator("#file0 input[type=file]").set_input_files(str(bad))
+    page.get_by_text("not a recognised image").first.wait_for(timeout=30_000)
+    page.screenshot(path=str(SCREENSHOTS / "bad_upload.png"), full_page=True)

@@ -1,0 +1,53 @@
+"""What the app shows, without a browser."""
+
+import numpy as np
+from synthetic import write_pair
+
+from app import views
+from app.pipeline import match_pair
+from matchers import create_matcher, load_image
+from matchers.geometry import EstimatorOptions
+
+
+def outcome_for(tmp_path, model="affine"):
+    path0, path1, _ = write_pair(tmp_path, 400, 300)
+    return match_pair(
+        load_image(path0),
+        load_image(path1),
+        create_matcher("sift"),
+        "sift",
+        EstimatorOptions(model),
+    )
+
+
+def test_info_reports_counts_and_warns_on_barely_determined_fits(tmp_path):
+    outcome = outcome_for(tmp_path)
+    text = views.info_markdown(outcome)
+    assert f"**{len(outcome.matches)} matches**" in text and "affine fit" in text
+    assert "unreliable" not in text
+    few = match_pair(
+        outcome.image0,
+        outcome.image1,
+        create_matcher("sift", max_matches=5),
+        "sift",
+        EstimatorOptions("affine"),
+    )
+    assert "unreliable" in views.info_markdown(few)
+
+
+def test_views_are_display_sized_rgb(tmp_path):
+    outcome = outcome_for(tmp_path)
+    warped = views.warped_view(outcome)
+    assert warped.shape == (300, 400, 3) and warped.dtype == np.uint8
+    for mode in ("blend", "checkerboard", "difference", "false_colour", "edges"):
+        assert views.fusion_view(outcome, mode, 0.3, 16).shape == (300, 400, 3)
+    both = views.matches_view(outcome, inliers_only=False)
+    inliers = views.matches_view(outcome, inliers_only=True)
+    assert both.shape == inliers.shape and not np.array_equal(both, inliers)
+
+
+def test_fundamental_shows_the_rectified_pair_and_no_fusion(tmp_path):
+    outcome = outcome_for(tmp_path, "fundamental")
+    assert outcome.geometry.success
+    assert views.warped_view(outcome).shape[1] > 800  # two images side by side
+    assert views.fusion_view(outcome, "blend", 0.5, 64) is None
