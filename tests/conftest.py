@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 from pathlib import Path
 
 import pytest
@@ -26,11 +25,10 @@ def data_dir() -> Path:
 @pytest.fixture(scope="session")
 def app_url():
     """The app served in this process on a free local port, as ``matchanything serve`` does."""
+    from helpers import free_port
+
     from app.server import launch
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    demo = launch(port=port, block=False)
+    demo = launch(port=free_port(), block=False)
     yield demo.local_url
     demo.close()

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from gradio_client import Client, handle_file
+from helpers import write_pair
 from PIL import Image
-from synthetic import write_pair
 
 VIEW = dict(inliers_only=False, fusion_mode="blend", alpha=0.5, tile=64)
 

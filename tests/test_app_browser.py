@@ -8,8 +8,8 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from helpers import write_pair
 from playwright.sync_api import sync_playwright
-from synthetic import write_pair
 
 pytestmark = pytest.mark.browser
 CHROMIUM = Path("/usr/bin/chromium")

@@ -1,7 +1,7 @@
 """What the app shows, without a browser."""
 
 import numpy as np
-from synthetic import write_pair
+from helpers import write_pair
 
 from app import views
 from app.pipeline import match_pair

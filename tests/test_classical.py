@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from synthetic import textured_image
+from helpers import textured_image
 
 from matchers import REGISTRY, MatcherCache, Matches, create_matcher
 from matchers.geometry import estimate_geometry, warp_image, warp_points

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import textured_image
 from PIL import Image
-from synthetic import textured_image
 
 from app.cli import main
 from matchers import REGISTRY

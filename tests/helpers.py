@@ -1,4 +1,6 @@
-"""Synthetic test images."""
+"""Test helpers: synthetic images and pairs, a free port."""
+
+import socket
 
 import cv2
 import numpy as np
@@ -51,3 +53,9 @@ def write_pair(folder, width: int = 640, height: int = 480, seed: int = 5, dtype
             Image.fromarray(image).save(path)
         paths.append(path)
     return paths[0], paths[1], H
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
