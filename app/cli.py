@@ -12,6 +12,7 @@ import numpy as np
 from matchers.geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, load_image
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, create_matcher, markdown_table
+from matchers.weights import WeightsError
 
 
 def _intrinsics(text: str | None) -> np.ndarray | None:
@@ -149,6 +150,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
     )
 
+    convert = commands.add_parser(
+        "convert-checkpoint", help="rewrite a checkpoint as safetensors (tensors only)"
+    )
+    convert.add_argument("source", type=Path)
+    convert.add_argument("target", type=Path, help="output .safetensors file")
+    convert.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="unpickle a source that holds Python objects (only if you trust it)",
+    )
+
     listing = commands.add_parser("list", help="list the registered matchers and their options")
     listing.add_argument("--markdown", action="store_true", help="print the docs table")
     return parser
@@ -238,18 +250,34 @@ def run_list(args) -> int:
         print(markdown_table())
         return 0
     for info in REGISTRY.values():
-        weights = "needs weights" if info.needs_weights else "no weights needed"
-        print(f"{info.name:10s} {info.display_name} ({info.kind}, {weights}): {info.description}")
-        print(f"{'':10s} options: {json.dumps(info.default_conf())}")
+        print(f"{info.name}: {info.display_name} ({info.kind}) - {info.description}")
+        if info.needs_weights:
+            missing = info.missing_weights()
+            print(f"    weights: {'MISSING - ' + missing if missing else 'found'}")
+        print(f"    options: {json.dumps(info.default_conf())}")
+    return 0
+
+
+def run_convert(args) -> int:
+    from matchers.weights import convert_checkpoint
+
+    count = convert_checkpoint(args.source, args.target, trust_pickle=args.trust_pickle)
+    print(f"wrote {count} tensors to {args.target}")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"match": run_match, "eval": run_eval, "serve": run_serve, "list": run_list}
+    handlers = {
+        "match": run_match,
+        "eval": run_eval,
+        "serve": run_serve,
+        "list": run_list,
+        "convert-checkpoint": run_convert,
+    }
     try:
         return handlers[args.command](args)
-    except (ImageLoadError, ValueError, OSError) as error:
+    except (ImageLoadError, WeightsError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 

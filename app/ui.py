@@ -18,6 +18,7 @@ import gradio as gr
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+from matchers.weights import WeightsError
 
 from . import views
 from .export import transform_json
@@ -44,7 +45,7 @@ def user_errors(handler):
             return handler(*args, **kwargs)
         except gr.Error:
             raise
-        except (ImageLoadError, ValueError) as error:
+        except (ImageLoadError, WeightsError, ValueError) as error:
             raise gr.Error(str(error)) from error
         except MemoryError as error:
             raise gr.Error(
@@ -69,6 +70,11 @@ def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
         (p["label"], str(folder / p["image0"]), str(folder / p["image1"]))
         for p in json.loads(manifest.read_text())
     ]
+
+
+def matcher_label(info) -> str:
+    missing = info.needs_weights and info.missing_weights()
+    return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
 
 
 def _remove_folder(folder: str | None) -> None:
@@ -162,6 +168,13 @@ def build_demo(
         path.write_bytes(views.export_zip(outcome))
         return str(path), folder
 
+    def on_matcher(name):
+        info = REGISTRY[name]
+        conf = info.default_conf()
+        missing = info.missing_weights()
+        note = f"⚠ {missing}" if missing else f"{info.description}"
+        return note, conf["resize_max"], conf["match_threshold"]
+
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
         return gr.Dropdown(choices=choices, value=method if method in choices else "ransac")
@@ -198,13 +211,13 @@ def build_demo(
                         )
                     with gr.Accordion("Matching", open=True):
                         matcher = gr.Dropdown(
-                            [
-                                (f"{i.display_name} ({i.kind})", name)
-                                for name, i in REGISTRY.items()
-                            ],
+                            [(matcher_label(info), name) for name, info in REGISTRY.items()],
                             value=DEFAULT_MATCHER,
                             label="Matcher",
                             elem_id="matcher",
+                        )
+                        matcher_note = gr.Markdown(
+                            REGISTRY[DEFAULT_MATCHER].description, elem_id="matcher_note"
                         )
                         resize = gr.Slider(
                             256,
@@ -284,6 +297,9 @@ def build_demo(
         file0.change(on_preview, file0, preview0, api_visibility="private")
         file1.change(on_preview, file1, preview1, api_visibility="private")
         model.change(on_model, [model, method], method, api_visibility="private")
+        matcher.change(
+            on_matcher, matcher, [matcher_note, resize, match_threshold], api_visibility="private"
+        )
         view_inputs = [inliers_only, fusion_mode, alpha, tile]
         outputs = [
             outcome_state,

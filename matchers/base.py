@@ -1,4 +1,4 @@
-"""The interface every matcher implements, and the one place coordinates map back."""
+"""The interface every matcher implements."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .resize import resize_longest_edge
 from .types import Matches
 
 COMMON_CONF: Mapping[str, Any] = {
@@ -30,14 +29,22 @@ class Matcher(ABC):
     """Finds corresponding points between two images.
 
     Subclasses set ``DEFAULT_CONF`` (a superset of ``COMMON_CONF``) and implement
-    ``_match`` on the resized copies; ``match`` handles resizing, mapping back to
-    original pixels, the confidence threshold and the cap on matches.
+    ``_match``, which works on copies resized per ``resize_max`` and maps its points
+    back with ``Resized.to_original``; ``match`` applies the confidence threshold and
+    the cap on matches.
     """
 
     DEFAULT_CONF: ClassVar[Mapping[str, Any]] = COMMON_CONF
 
     def __init__(self, **overrides: Any):
         self.conf = merge_conf(self.DEFAULT_CONF, overrides)
+
+    def configured(self, **overrides: Any) -> Matcher:
+        """A copy with run-time options changed, sharing any loaded model."""
+        copy = object.__new__(type(self))
+        copy.__dict__.update(self.__dict__)
+        copy.conf = merge_conf(self.conf, overrides)
+        return copy
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         """Match two images.
@@ -49,14 +56,9 @@ class Matcher(ABC):
         Returns:
             Matches in original pixels of each image, most confident first.
         """
-        resized0 = resize_longest_edge(image0, self.conf["resize_max"])
-        resized1 = resize_longest_edge(image1, self.conf["resize_max"])
-        found = self._match(resized0.image, resized1.image)
-        matches = Matches(
-            resized0.to_original(found.kpts0), resized1.to_original(found.kpts1), found.confidence
-        )
+        matches = self._match(image0, image1)
         return matches.above(self.conf["match_threshold"]).strongest(self.conf["max_matches"])
 
     @abstractmethod
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
-        """Match the resized copies; coordinates are pixels of these copies."""
+        """Matches in original pixels of the two images, in any order."""

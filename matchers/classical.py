@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .base import COMMON_CONF, Matcher
+from .resize import resize_longest_edge
 from .types import Matches
 
 CLASSICAL_CONF = {
@@ -55,14 +56,18 @@ class _OpenCVMatcher(Matcher):
         return descriptors
 
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
-        points0, descriptors0 = self.describe(image0)
-        points1, descriptors1 = self.describe(image1)
+        resized0 = resize_longest_edge(image0, self.conf["resize_max"])
+        resized1 = resize_longest_edge(image1, self.conf["resize_max"])
+        points0, descriptors0 = self.describe(resized0.image)
+        points1, descriptors1 = self.describe(resized1.image)
         if descriptors0 is None or descriptors1 is None:
             return Matches.empty()
         index0, index1, confidence = match_descriptors(
             descriptors0, descriptors1, self.norm, self.conf["ratio"], self.conf["mutual"]
         )
-        return Matches(points0[index0], points1[index1], confidence)
+        return Matches(
+            resized0.to_original(points0[index0]), resized1.to_original(points1[index1]), confidence
+        )
 
 
 def match_descriptors(

@@ -7,7 +7,7 @@ import importlib
 import threading
 from collections import OrderedDict
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
@@ -24,19 +24,23 @@ class MatcherInfo:
         name: registry key, used on the command line.
         display_name: human-readable name.
         kind: "sparse", "semi-dense" or "dense".
-        needs_weights: True when a checkpoint file must be present.
         target: "module:Class" of the implementation, imported on first use.
         overrides: options that define this entry on top of the class defaults.
         description: one line for the docs and the UI.
+        weights: "module:ATTRIBUTE" of its ``WeightsSpec`` when it needs a checkpoint.
     """
 
     name: str
     display_name: str
     kind: str
-    needs_weights: bool
     target: str
-    overrides: Mapping[str, Any]
     description: str
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    weights: str | None = None
+
+    @property
+    def needs_weights(self) -> bool:
+        return self.weights is not None
 
     def matcher_class(self) -> type[Matcher]:
         module, _, attribute = self.target.partition(":")
@@ -45,6 +49,19 @@ class MatcherInfo:
     def default_conf(self) -> dict[str, Any]:
         """The complete options of this entry, as a fresh dict."""
         return {**self.matcher_class().DEFAULT_CONF, **self.overrides}
+
+    def missing_weights(self) -> str | None:
+        """None when usable; else the message that says which file to put where."""
+        if self.weights is None:
+            return None
+        from .weights import WeightsError
+
+        module, _, attribute = self.weights.partition(":")
+        try:
+            getattr(importlib.import_module(module), attribute).locate()
+        except WeightsError as error:
+            return str(error)
+        return None
 
     def create(self, **overrides: Any) -> Matcher:
         return self.matcher_class()(**{**self.overrides, **overrides})
@@ -56,40 +73,42 @@ def _entries(*infos: MatcherInfo) -> Mapping[str, MatcherInfo]:
 
 REGISTRY: Mapping[str, MatcherInfo] = _entries(
     MatcherInfo(
-        "sift",
-        "SIFT",
-        "sparse",
-        False,
-        "matchers.classical:SiftMatcher",
-        {},
-        "Difference-of-Gaussians keypoints, SIFT descriptors, ratio test + mutual NN.",
+        name="sift",
+        display_name="SIFT",
+        kind="sparse",
+        target="matchers.classical:SiftMatcher",
+        description="Difference-of-Gaussians keypoints, SIFT descriptors, ratio test + mutual NN.",
     ),
     MatcherInfo(
-        "rootsift",
-        "RootSIFT",
-        "sparse",
-        False,
-        "matchers.classical:SiftMatcher",
-        {"root_sift": True},
-        "SIFT with Hellinger-normalised descriptors.",
+        name="rootsift",
+        display_name="RootSIFT",
+        kind="sparse",
+        target="matchers.classical:SiftMatcher",
+        overrides={"root_sift": True},
+        description="SIFT with Hellinger-normalised descriptors.",
     ),
     MatcherInfo(
-        "orb",
-        "ORB",
-        "sparse",
-        False,
-        "matchers.classical:OrbMatcher",
-        {},
-        "FAST corners with rotated BRIEF, Hamming distance.",
+        name="orb",
+        display_name="ORB",
+        kind="sparse",
+        target="matchers.classical:OrbMatcher",
+        description="FAST corners with rotated BRIEF, Hamming distance.",
     ),
     MatcherInfo(
-        "akaze",
-        "AKAZE",
-        "sparse",
-        False,
-        "matchers.classical:AkazeMatcher",
-        {},
-        "Nonlinear scale space with binary M-LDB descriptors.",
+        name="akaze",
+        display_name="AKAZE",
+        kind="sparse",
+        target="matchers.classical:AkazeMatcher",
+        description="Nonlinear scale space with binary M-LDB descriptors.",
+    ),
+    MatcherInfo(
+        name="matchanything-eloftr",
+        display_name="MatchAnything-ELoFTR",
+        kind="semi-dense",
+        target="matchers.eloftr:ELoFTRMatcher",
+        weights="matchers.eloftr:WEIGHTS",
+        description="The paper's EfficientLoFTR after MatchAnything pre-training (official "
+        "checkpoint).",
     ),
 )
 

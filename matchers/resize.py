@@ -37,9 +37,12 @@ class Resized:
         return ((np.asarray(points, np.float64) + 0.5) * factors - 0.5).astype(np.float32)
 
 
-def target_size(width: int, height: int, max_edge: int | None) -> tuple[int, int]:
-    """(w, h) with the longest edge at most ``max_edge``; never upsamples (None: keep)."""
-    if max_edge is None or max(width, height) <= max_edge:
+def target_size(
+    width: int, height: int, max_edge: int | None, upscale: bool = False
+) -> tuple[int, int]:
+    """(w, h) with the longest edge at most ``max_edge`` (exactly ``max_edge`` when
+    ``upscale``); None keeps the size."""
+    if max_edge is None or (max(width, height) <= max_edge and not upscale):
         return width, height
     factor = max_edge / max(width, height)
     return max(1, round(width * factor)), max(1, round(height * factor))

@@ -101,6 +101,15 @@ def test_registry_metadata_is_complete():
     assert REGISTRY["rootsift"].default_conf()["root_sift"] is True
 
 
+def test_configured_copies_share_state_and_validate(pair):
+    base = create_matcher("sift")
+    changed = base.configured(max_matches=5)
+    assert base.conf["max_matches"] is None and changed.conf["max_matches"] == 5
+    assert len(changed.match(*pair)) == 5
+    with pytest.raises(ValueError, match="unknown option"):
+        base.configured(colour=True)
+
+
 def test_cache_builds_once_per_key_and_evicts():
     cache = MatcherCache(capacity=2)
     first = cache.get("sift")

@@ -1,0 +1,527 @@
+"""MatchAnything-ELoFTR: the semi-dense matcher of MatchAnything (He et al. 2025), an
+EfficientLoFTR "full" model (Wang et al., CVPR 2024), written for this project so that
+the official ``matchanything_eloftr.ckpt`` loads into it strictly.
+
+Architecture (module names follow the checkpoint):
+  backbone        RepVGG-A1 stages 0-3 on a 1-channel image: 1/2 (64), 1/4 (128), 1/8 (256)
+  loftr_coarse    4 x (self, cross) aggregated-attention layers at 1/8 with rotary encoding
+  coarse matching dual softmax, threshold, border removal (no mutual check by default)
+  fine_preprocess FPN up to full resolution (64 channels), 8x8 / 10x10 windows
+  fine matching   stage 1: best pixel pair in the window; stage 2: 3x3 soft-argmax offset
+
+The model is pure: tensors in, a dict of new tensors out. Its coordinates follow the
+official code ("pixel index - 3.5", see ``OFFICIAL_OFFSET``); ``ELoFTRMatcher`` maps
+them to original-image pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .base import COMMON_CONF, Matcher
+from .classical import to_grey
+from .resize import resize_to, target_size
+from .types import Matches
+from .weights import WeightsSpec, load_strict, read_state_dict, strip_prefix
+
+# Official outputs are cell origin * 8 + (pixel in cell - 3.5): true pixel index - 3.5.
+OFFICIAL_OFFSET = 3.5
+
+MODEL_CONF: dict[str, Any] = {
+    "block_dims": (64, 128, 256),  # channels at 1/2, 1/4, 1/8
+    "stage_blocks": (1, 2, 4, 14),  # RepVGG blocks in layers 0-3 (A1 without stage 4)
+    "d_model": 256,  # coarse feature width
+    "nhead": 8,  # attention heads
+    "layers": ("self", "cross") * 4,
+    "pool_size": 4,  # aggregation of queries (depthwise conv) and keys/values (max pool)
+    "npe": (832, 832, 832, 832),  # RoPE (train_h, train_w, test_h, test_w): positions * train/test
+    "leaky": 0.01,  # slope of the transformer MLP and FPN activations
+    "temperature": 0.1,  # dual-softmax temperature
+    "border_rm": 2,  # coarse cells removed at the (valid) border
+    "fine_window": 8,  # pixels per coarse cell at full resolution
+    "fine_slice": 8,  # channels kept for the stage-2 sub-pixel regression
+    "regress_temperature": 10.0,  # softmax temperature of the stage-2 logits
+}
+
+DEFAULT_CONF: dict[str, Any] = {
+    **COMMON_CONF,
+    "resize_max": 832,  # longest edge the network sees (the paper's evaluation); upscales too
+    "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default)
+    "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
+    "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
+    "bf16": False,  # bfloat16 autocast on CPU (faster, slightly different outputs)
+    "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
+}
+
+WEIGHTS = WeightsSpec(
+    filename="matchanything_eloftr.ckpt",
+    env_var="MATCHANYTHING_ELOFTR_WEIGHTS",
+    published=(
+        "the MatchAnything release (weights.zip linked from the README of "
+        "github.com/zju3dv/MatchAnything, file weights/matchanything_eloftr.ckpt; also used by "
+        "the Hugging Face space LittleFrog/MatchAnything) or the state-dict mirror "
+        "vismatch/matchanything-eloftr on the Hugging Face hub"
+    ),
+)
+
+
+class RepVGGBlock(nn.Module):
+    """3x3 conv+BN, 1x1 conv+BN and (when shapes allow) an identity BN, summed, ReLU.
+    ``fuse`` folds the three branches into one 3x3 convolution (exact in eval mode)."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int):
+        super().__init__()
+        self.rbr_dense = _conv_bn(in_channels, out_channels, 3, stride, 1)
+        self.rbr_1x1 = _conv_bn(in_channels, out_channels, 1, stride, 0)
+        self.rbr_identity = (
+            nn.BatchNorm2d(in_channels) if in_channels == out_channels and stride == 1 else None
+        )
+        self.fused: nn.Conv2d | None = None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.fused is not None:
+            return F.relu(self.fused(x))
+        out = self.rbr_dense(x) + self.rbr_1x1(x)
+        if self.rbr_identity is not None:
+            out = out + self.rbr_identity(x)
+        return F.relu(out)
+
+    @torch.no_grad()
+    def fuse(self) -> None:
+        conv = self.rbr_dense.conv
+        kernel, bias = _fold_bn(conv.weight, self.rbr_dense.bn)
+        kernel_1x1, bias_1x1 = _fold_bn(self.rbr_1x1.conv.weight, self.rbr_1x1.bn)
+        kernel = kernel + F.pad(kernel_1x1, [1, 1, 1, 1])
+        bias = bias + bias_1x1
+        if self.rbr_identity is not None:
+            identity = torch.zeros_like(conv.weight)
+            identity[torch.arange(conv.in_channels), torch.arange(conv.in_channels), 1, 1] = 1.0
+            kernel_id, bias_id = _fold_bn(identity, self.rbr_identity)
+            kernel, bias = kernel + kernel_id, bias + bias_id
+        self.fused = nn.Conv2d(conv.in_channels, conv.out_channels, 3, conv.stride, 1, bias=True)
+        self.fused.weight.copy_(kernel)
+        self.fused.bias.copy_(bias)
+        self.rbr_dense = self.rbr_1x1 = self.rbr_identity = None
+
+
+def _conv_bn(in_channels, out_channels, kernel, stride, padding) -> nn.Sequential:
+    block = nn.Sequential()
+    block.add_module(
+        "conv", nn.Conv2d(in_channels, out_channels, kernel, stride, padding, bias=False)
+    )
+    block.add_module("bn", nn.BatchNorm2d(out_channels))
+    return block
+
+
+def _fold_bn(kernel: torch.Tensor, bn: nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
+    std = (bn.running_var + bn.eps).sqrt()
+    scale = bn.weight / std
+    return kernel * scale.reshape(-1, 1, 1, 1), bn.bias - bn.running_mean * scale
+
+
+class Backbone(nn.Module):
+    """RepVGG stages: returns features at 1/8 (coarse), 1/4 and 1/2."""
+
+    def __init__(self, conf: dict):
+        super().__init__()
+        dims, blocks = conf["block_dims"], conf["stage_blocks"]
+        self.layer0 = RepVGGBlock(1, dims[0], stride=2)
+        self.layer1 = _stage(dims[0], dims[0], blocks[1], stride=1)
+        self.layer2 = _stage(dims[0], dims[1], blocks[2], stride=2)
+        self.layer3 = _stage(dims[1], dims[2], blocks[3], stride=2)
+
+    def forward(self, image: torch.Tensor):
+        """image (N, 1, H, W) -> (N, 256, H/8, W/8), (N, 128, H/4, W/4), (N, 64, H/2, W/2)."""
+        x1 = self.layer1(self.layer0(image))
+        x2 = self.layer2(x1)
+        return self.layer3(x2), x2, x1
+
+
+def _stage(in_channels: int, out_channels: int, count: int, stride: int) -> nn.Sequential:
+    blocks = [RepVGGBlock(in_channels, out_channels, stride)]
+    blocks += [RepVGGBlock(out_channels, out_channels, 1) for _ in range(count - 1)]
+    return nn.Sequential(*blocks)
+
+
+def rope_tables(
+    height: int, width: int, dim: int, npe, device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin (height, width, dim) of the rotary encoding, rounded to float16 as the
+    official tables are. Channel pair p rotates by position * 10000^(-(p // 2) / (dim / 4)),
+    the position being the 1-based row for even p and the 1-based column for odd p."""
+    rows = torch.arange(1, height + 1, dtype=torch.float32, device=device) * (npe[0] / npe[2])
+    cols = torch.arange(1, width + 1, dtype=torch.float32, device=device) * (npe[1] / npe[3])
+    frequencies = torch.exp(
+        torch.arange(dim // 4, dtype=torch.float32, device=device)
+        * (-math.log(10000.0) / (dim // 4))
+    )
+    angles = torch.empty(height, width, dim // 2, device=device)
+    angles[..., 0::2] = rows[:, None, None] * frequencies
+    angles[..., 1::2] = cols[None, :, None] * frequencies
+    angles = angles.repeat_interleave(2, dim=-1)
+    return angles.cos().half().float(), angles.sin().half().float()
+
+
+def apply_rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate channel pairs (2k, 2k+1) of x (N, H, W, C) by the tabled angles."""
+    pairs = x.unflatten(-1, (-1, 2))
+    rotated = torch.stack((-pairs[..., 1], pairs[..., 0]), dim=-1).flatten(-2)
+    return x * cos + rotated * sin
+
+
+class AggregatedAttentionLayer(nn.Module):
+    """One encoder layer: queries pooled by a strided depthwise conv, keys/values by max
+    pooling, full attention on the pooled grids, upsampled message, MLP, residual."""
+
+    def __init__(self, conf: dict, rope: bool):
+        super().__init__()
+        d, pool = conf["d_model"], conf["pool_size"]
+        self.nhead, self.pool, self.rope, self.npe = conf["nhead"], pool, rope, conf["npe"]
+        self.aggregate = nn.Conv2d(d, d, pool, stride=pool, groups=d, bias=False)
+        self.q_proj = nn.Linear(d, d, bias=False)
+        self.k_proj = nn.Linear(d, d, bias=False)
+        self.v_proj = nn.Linear(d, d, bias=False)
+        self.merge = nn.Linear(d, d, bias=False)
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * d, 2 * d, bias=False),
+            nn.LeakyReLU(conf["leaky"]),
+            nn.Linear(2 * d, d, bias=False),
+        )
+        self.norm1 = nn.LayerNorm(d)
+        self.norm2 = nn.LayerNorm(d)
+
+    def forward(self, x: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+        """x (N, C, H, W) attends to source (N, C, H', W'); returns the updated x."""
+        n, c, h, w = x.shape
+        query = self.norm1(self.aggregate(x).permute(0, 2, 3, 1))  # (N, h/4, w/4, C)
+        pooled = self.norm1(F.max_pool2d(source, self.pool, self.pool).permute(0, 2, 3, 1))
+        q, k, v = self.q_proj(query), self.k_proj(pooled), self.v_proj(pooled)
+        if self.rope:
+            cos, sin = rope_tables(q.shape[1], q.shape[2], c, self.npe, x.device)
+            q, k = apply_rope(q, cos, sin), apply_rope(k, cos, sin)
+        grid_h, grid_w = q.shape[1:3]
+        q, k, v = (t.reshape(n, -1, self.nhead, c // self.nhead).transpose(1, 2) for t in (q, k, v))
+        message = F.scaled_dot_product_attention(q, k, v)  # softmax(QK^T / sqrt(C / heads)) V
+        message = self.merge(message.transpose(1, 2).reshape(n, grid_h, grid_w, c))
+        message = F.interpolate(
+            message.permute(0, 3, 1, 2),
+            scale_factor=self.pool,
+            mode="bilinear",
+            align_corners=False,
+        )
+        message = self.mlp(torch.cat([x, message], dim=1).permute(0, 2, 3, 1))
+        return x + self.norm2(message).permute(0, 3, 1, 2)
+
+
+class CoarseTransformer(nn.Module):
+    def __init__(self, conf: dict):
+        super().__init__()
+        self.kinds = conf["layers"]
+        self.layers = nn.ModuleList(
+            AggregatedAttentionLayer(conf, rope=k == "self") for k in self.kinds
+        )
+
+    def forward(self, feat0: torch.Tensor, feat1: torch.Tensor):
+        """(N, C, H, W) features of both images -> transformed features, same shapes.
+        In a cross layer image 1 attends to the already updated image-0 features."""
+        for kind, layer in zip(self.kinds, self.layers, strict=True):
+            if kind == "self":
+                feat0, feat1 = layer(feat0, feat0), layer(feat1, feat1)
+            else:
+                feat0 = layer(feat0, feat1)
+                feat1 = layer(feat1, feat0)
+        return feat0, feat1
+
+
+class FinePreprocess(nn.Module):
+    """FPN from the transformed 1/8 features and the backbone's 1/4 and 1/2 maps up to
+    full resolution, 64 channels."""
+
+    def __init__(self, conf: dict):
+        super().__init__()
+        d1, d2, d3 = conf["block_dims"]
+        self.layer3_outconv = nn.Conv2d(d3, d3, 1, bias=False)
+        self.layer2_outconv = nn.Conv2d(d2, d3, 1, bias=False)
+        self.layer2_outconv2 = _refine(d3, d2, conf["leaky"])
+        self.layer1_outconv = nn.Conv2d(d1, d2, 1, bias=False)
+        self.layer1_outconv2 = _refine(d2, d1, conf["leaky"])
+
+    def forward(self, coarse: torch.Tensor, x2: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
+        up = self.layer3_outconv(coarse)
+        up = F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
+        up = self.layer2_outconv2(self.layer2_outconv(x2) + up)
+        up = F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
+        up = self.layer1_outconv2(self.layer1_outconv(x1) + up)
+        return F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
+
+
+def _refine(channels: int, out_channels: int, leaky: float) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+        nn.BatchNorm2d(channels),
+        nn.LeakyReLU(leaky),
+        nn.Conv2d(channels, out_channels, 3, padding=1, bias=False),
+    )
+
+
+class ELoFTR(nn.Module):
+    """The network. ``forward`` maps two grey images to matches in network-input pixels
+    (official convention: pixel index - 3.5)."""
+
+    def __init__(self, conf: dict | None = None):
+        super().__init__()
+        self.conf = {**MODEL_CONF, **(conf or {})}
+        self.backbone = Backbone(self.conf)
+        self.loftr_coarse = CoarseTransformer(self.conf)
+        self.fine_preprocess = FinePreprocess(self.conf)
+
+    def fuse(self) -> ELoFTR:
+        """Fold every RepVGG block into one convolution (call after loading weights)."""
+        for module in self.modules():
+            if isinstance(module, RepVGGBlock) and module.fused is None:
+                module.fuse()
+        return self
+
+    def forward(
+        self,
+        image0: torch.Tensor,
+        image1: torch.Tensor,
+        threshold: float = 0.1,
+        mask0: torch.Tensor | None = None,
+        mask1: torch.Tensor | None = None,
+        mutual: bool = False,
+    ) -> dict[str, torch.Tensor]:
+        """Match one pair.
+
+        Args:
+            image0, image1: (1, 1, H, W) grey in [0, 1], H and W multiples of 32.
+            threshold: coarse confidence threshold.
+            mask0, mask1: optional (1, H/8, W/8) bool, True on valid (unpadded) cells.
+            mutual: keep only mutual nearest neighbours of the coarse matrix.
+
+        Returns:
+            conf_matrix (1, L0, L1); b_ids, i_ids, j_ids (M,); mkpts0_c, mkpts1_c,
+            stage1_mkpts0, stage1_mkpts1, subpix_offset, mkpts0_f, mkpts1_f (M, 2); mconf (M,).
+        """
+        for image in (image0, image1):
+            if (
+                image.ndim != 4
+                or image.shape[:2] != (1, 1)
+                or image.shape[2] % 32
+                or image.shape[3] % 32
+            ):
+                raise ValueError(
+                    f"expected (1, 1, H, W) with H, W multiples of 32, got {tuple(image.shape)}"
+                )
+        if image0.shape == image1.shape:
+            coarse, x2, x1 = self.backbone(torch.cat([image0, image1]))
+            (c0, c1), (x2_0, x2_1), (x1_0, x1_1) = coarse.chunk(2), x2.chunk(2), x1.chunk(2)
+        else:
+            c0, x2_0, x1_0 = self.backbone(image0)
+            c1, x2_1, x1_1 = self.backbone(image1)
+        c0, c1 = self._transform(c0, c1, mask0, mask1)
+        c0, c1 = (torch.nan_to_num(c, nan=0.0) for c in (c0, c1))
+        out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
+        scale = math.sqrt(c0.shape[1])
+        fine0 = self.fine_preprocess(c0 / scale, x2_0, x1_0)
+        fine1 = self.fine_preprocess(c1 / scale, x2_1, x1_1)
+        win0, win1 = fine_windows(fine0, fine1, out, self.conf["fine_window"])
+        out.update(fine_matching(win0, win1, out, self.conf))
+        return out
+
+    def _transform(self, c0, c1, mask0, mask1):
+        """The coarse transformer, on each image's valid cells cropped to multiples of the
+        pool size when masks are given (then padded back with zeros)."""
+        if mask0 is None or mask1 is None:
+            return self.loftr_coarse(c0, c1)
+        pool = self.conf["pool_size"]
+        crops = []
+        for mask in (mask0, mask1):
+            rows = int(mask[0].any(dim=1).sum()) // pool * pool
+            cols = int(mask[0].any(dim=0).sum()) // pool * pool
+            crops.append((rows, cols))
+        t0, t1 = self.loftr_coarse(
+            c0[..., : crops[0][0], : crops[0][1]], c1[..., : crops[1][0], : crops[1][1]]
+        )
+        out0, out1 = torch.zeros_like(c0), torch.zeros_like(c1)
+        out0[..., : crops[0][0], : crops[0][1]] = t0
+        out1[..., : crops[1][0], : crops[1][1]] = t1
+        return out0, out1
+
+
+def coarse_matching(feat0, feat1, conf, threshold, mask0=None, mask1=None, mutual=False) -> dict:
+    """Dual-softmax matching of (1, C, H, W) coarse features."""
+    _, c, h0, w0 = feat0.shape
+    h1, w1 = feat1.shape[2:]
+    f0 = feat0.flatten(2).transpose(1, 2) / math.sqrt(c)
+    f1 = feat1.flatten(2).transpose(1, 2) / math.sqrt(c)
+    similarity = torch.einsum("nlc,nsc->nls", f0, f1) / conf["temperature"]
+    if mask0 is not None and mask1 is not None:
+        valid = mask0.flatten(1)[:, :, None] & mask1.flatten(1)[:, None, :]
+        similarity = similarity.masked_fill(~valid, -1e9)
+    confidence = similarity.softmax(dim=1) * similarity.softmax(dim=2)
+    keep = confidence > threshold
+    keep &= _inside_border(h0, w0, mask0, conf["border_rm"], feat0.device).flatten()[None, :, None]
+    keep &= _inside_border(h1, w1, mask1, conf["border_rm"], feat0.device).flatten()[None, None, :]
+    if mutual:
+        keep &= (confidence == confidence.amax(dim=2, keepdim=True)) & (
+            confidence == confidence.amax(dim=1, keepdim=True)
+        )
+    b_ids, i_ids, j_ids = torch.where(keep)
+    step = conf["fine_window"]
+    mkpts0 = torch.stack([i_ids % w0, torch.div(i_ids, w0, rounding_mode="floor")], dim=1) * step
+    mkpts1 = torch.stack([j_ids % w1, torch.div(j_ids, w1, rounding_mode="floor")], dim=1) * step
+    return {
+        "conf_matrix": confidence,
+        "b_ids": b_ids,
+        "i_ids": i_ids,
+        "j_ids": j_ids,
+        "mkpts0_c": mkpts0.float(),
+        "mkpts1_c": mkpts1.float(),
+        "mconf": confidence[b_ids, i_ids, j_ids],
+    }
+
+
+def _inside_border(h: int, w: int, mask, border: int, device) -> torch.Tensor:
+    """(h, w) bool: cells at least ``border`` cells inside the valid extent."""
+    rows = int(mask[0].any(dim=1).sum()) if mask is not None else h
+    cols = int(mask[0].any(dim=0).sum()) if mask is not None else w
+    inside = torch.zeros(h, w, dtype=torch.bool, device=device)
+    inside[border : rows - border, border : cols - border] = True
+    return inside
+
+
+def fine_windows(fine0, fine1, coarse: dict, window: int):
+    """Per coarse match, image 0's window x window pixels of its cell (M, window^2, C) and
+    image 1's cell with a one-pixel ring (M, (window + 2)^2, C), row-major."""
+    c = fine0.shape[1]
+    unfold0 = F.unfold(fine0, window, stride=window).reshape(1, c, window * window, -1)
+    unfold1 = F.unfold(fine1, window + 2, stride=window, padding=1).reshape(
+        1, c, (window + 2) ** 2, -1
+    )
+    win0 = unfold0.permute(0, 3, 2, 1)[coarse["b_ids"], coarse["i_ids"]]
+    win1 = unfold1.permute(0, 3, 2, 1)[coarse["b_ids"], coarse["j_ids"]]
+    return win0, win1
+
+
+def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: dict) -> dict:
+    """Two-stage refinement of the coarse matches.
+
+    Stage 1: dual softmax between the first C - slice channels of the two windows, best
+    pair in image 1's inner window. Stage 2: the last ``slice`` channels of image 0's
+    chosen pixel against image 1's window; soft-argmax over the 3x3 block one pixel up-left
+    of the stage-1 pixel (index -1 wraps, as in the official code); offset added to image 1.
+    """
+    m, cells, c = win0.shape
+    window = conf["fine_window"]
+    ring = window + 2
+    if m == 0:
+        empty = win0.new_zeros((0, 2))
+        return {
+            "stage1_mkpts0": empty,
+            "stage1_mkpts1": empty,
+            "subpix_offset": empty,
+            "mkpts0_f": empty,
+            "mkpts1_f": empty,
+        }
+    split = c - conf["fine_slice"]
+    f0, f1 = win0[..., :split] / math.sqrt(c), win1[..., :split] / math.sqrt(c)
+    similarity = torch.einsum("mlc,mrc->mlr", f0, f1)
+    confidence = similarity.softmax(dim=1) * similarity.softmax(dim=2)
+    inner = confidence.reshape(m, cells, ring, ring)[:, :, 1:-1, 1:-1].reshape(m, -1)
+    best = inner.argmax(dim=1)
+    left, right = torch.div(best, cells, rounding_mode="floor"), best % cells
+    half = (window - 1) / 2  # 3.5: cell-relative offset of the official convention
+    grid = torch.stack(
+        [
+            torch.arange(cells) % window,
+            torch.div(torch.arange(cells), window, rounding_mode="floor"),
+        ],
+        1,
+    )
+    grid = grid.to(win0.device).float() - half
+    stage1_0 = coarse["mkpts0_c"] + grid[left]
+    stage1_1 = coarse["mkpts1_c"] + grid[right]
+
+    chosen = win0[torch.arange(m), left, split:]  # (M, slice)
+    logits = torch.einsum("mc,mrc->mr", chosen, win1[..., split:]) / math.sqrt(conf["fine_slice"])
+    logits = logits.reshape(m, ring, ring)
+    steps = torch.tensor([-1, 0, 1], device=win0.device)
+    rows = torch.div(right, window, rounding_mode="floor")[:, None] + steps  # may be -1: wraps
+    cols = (right % window)[:, None] + steps
+    block = logits[torch.arange(m)[:, None, None], rows[:, :, None] % ring, cols[:, None, :] % ring]
+    weights = (block.reshape(m, 9) / conf["regress_temperature"]).softmax(dim=1).reshape(m, 3, 3)
+    offset = torch.stack(
+        [(weights.sum(dim=1) * steps).sum(dim=1), (weights.sum(dim=2) * steps).sum(dim=1)], dim=1
+    ).float()
+    return {
+        "stage1_mkpts0": stage1_0,
+        "stage1_mkpts1": stage1_1,
+        "subpix_offset": offset,
+        "mkpts0_f": stage1_0,
+        "mkpts1_f": stage1_1 + offset,
+    }
+
+
+def build_model(weights: str | None = None, fuse: bool = True) -> ELoFTR:
+    """The network with the official checkpoint (located via ``WEIGHTS``) loaded strictly."""
+    path = WEIGHTS.locate(weights)
+    model = ELoFTR()
+    load_strict(model, read_state_dict(path), strip_prefix("matcher."), path.name)
+    model.eval()
+    return model.fuse() if fuse else model
+
+
+class ELoFTRMatcher(Matcher):
+    """MatchAnything-ELoFTR behind the common interface (weights needed)."""
+
+    DEFAULT_CONF = DEFAULT_CONF
+
+    def __init__(self, **overrides: Any):
+        super().__init__(**overrides)
+        self.model = build_model(self.conf["weights"], self.conf["fuse_repvgg"])
+
+    def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
+        """Resize to ``resize_max`` (up or down), pad to multiples of 32 with masks, run the
+        network, map its coordinates back to original pixels."""
+        prepared = [self._prepare(image) for image in (image0, image1)]
+        with (
+            torch.inference_mode(),
+            torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
+        ):
+            out = self.model(
+                prepared[0][0],
+                prepared[1][0],
+                float(self.conf["match_threshold"]),
+                prepared[0][1],
+                prepared[1][1],
+                bool(self.conf["mutual"]),
+            )
+        points = [
+            out[key].float().cpu().numpy() + OFFICIAL_OFFSET for key in ("mkpts0_f", "mkpts1_f")
+        ]
+        return Matches(
+            prepared[0][2].to_original(points[0]),
+            prepared[1][2].to_original(points[1]),
+            out["mconf"].float().cpu().numpy(),
+        )
+
+    def _prepare(self, image: np.ndarray):
+        grey = to_grey(image)
+        height, width = grey.shape
+        resized = resize_to(grey, target_size(width, height, self.conf["resize_max"], upscale=True))
+        h, w = resized.image.shape
+        padded_h, padded_w = -(-h // 32) * 32, -(-w // 32) * 32
+        tensor = torch.zeros(1, 1, padded_h, padded_w)
+        tensor[0, 0, :h, :w] = torch.from_numpy(resized.image.astype(np.float32) / 255.0)
+        mask = None
+        if (padded_h, padded_w) != (h, w):
+            mask = torch.zeros(1, padded_h // 8, padded_w // 8, dtype=torch.bool)
+            mask[0, : -(-h // 8), : -(-w // 8)] = True
+        return tensor, mask, resized

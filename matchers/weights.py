@@ -1,0 +1,161 @@
+"""Finding and loading checkpoints: never downloaded, always loaded safely and strictly.
+
+A checkpoint is found by explicit path, then an environment variable, then the
+cache folder (``$MATCHANYTHING_CACHE`` or ``~/.cache/matchanything``). It is read
+with ``torch.load(weights_only=True)`` or safetensors (a checkpoint is untrusted
+input), unwrapped from a Lightning ``state_dict``, renamed by the model's own
+function and loaded with ``strict=True``; every failure is a ``WeightsError``
+whose message says what to do.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+
+class WeightsError(RuntimeError):
+    """A checkpoint is missing, unreadable or does not fit the model; the message says why."""
+
+
+@dataclass(frozen=True)
+class WeightsSpec:
+    """Where a model's checkpoint comes from.
+
+    Attributes:
+        filename: the official file name, looked up in the cache folder.
+        env_var: environment variable that may hold a path to it.
+        published: where users can get it (printed when it is missing).
+    """
+
+    filename: str
+    env_var: str
+    published: str
+
+    def cache_path(self) -> Path:
+        root = os.environ.get("MATCHANYTHING_CACHE") or Path.home() / ".cache" / "matchanything"
+        return Path(root) / self.filename
+
+    def locate(self, explicit: str | Path | None = None) -> Path:
+        """The checkpoint path (explicit, environment, cache), or a WeightsError saying
+        which file to put where."""
+        if explicit:
+            path = Path(explicit).expanduser()
+            if not path.is_file():
+                raise WeightsError(f"checkpoint {path} does not exist.")
+            return path
+        from_env = os.environ.get(self.env_var)
+        if from_env:
+            path = Path(from_env).expanduser()
+            if not path.is_file():
+                raise WeightsError(f"${self.env_var} points to {path}, which does not exist.")
+            return path
+        path = self.cache_path()
+        if path.is_file():
+            return path
+        raise WeightsError(
+            f"{self.filename} not found. Get it from {self.published}, then either put it at "
+            f"{path}, set ${self.env_var} to its path, or pass its path explicitly."
+        )
+
+    def available(self) -> bool:
+        try:
+            self.locate()
+        except WeightsError:
+            return False
+        return True
+
+
+def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    """Tensors of a checkpoint file: a plain or Lightning (``state_dict``) torch file,
+    or safetensors. Pickled Python objects other than tensors are refused."""
+    if path.suffix == ".safetensors":
+        from safetensors import SafetensorError
+        from safetensors.torch import load_file
+
+        try:
+            return load_file(str(path))
+        except (SafetensorError, OSError) as error:
+            raise WeightsError(
+                f"{path.name}: not a readable safetensors file ({error})."
+            ) from error
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        raise WeightsError(
+            f"{path.name} holds pickled Python objects besides tensors, which are not loaded "
+            f"because unpickling can run code. If you trust its source, convert it once with "
+            f"`matchanything convert-checkpoint {path} OUT.safetensors --trust-pickle`."
+        ) from error
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as error:
+        raise WeightsError(f"{path.name}: truncated or not a checkpoint ({error}).") from error
+    if isinstance(payload, Mapping) and isinstance(payload.get("state_dict"), Mapping):
+        payload = payload["state_dict"]
+    if not isinstance(payload, Mapping) or not all(
+        isinstance(v, torch.Tensor) for v in payload.values()
+    ):
+        raise WeightsError(f"{path.name}: expected a state dict of tensors.")
+    return dict(payload)
+
+
+def load_strict(
+    module: torch.nn.Module,
+    state_dict: Mapping[str, torch.Tensor],
+    rename: Callable[[str], str],
+    source: str,
+) -> None:
+    """Rename every key, cast to the module's dtypes and load with strict=True; a
+    mismatch lists the missing, unexpected and wrongly shaped keys."""
+    renamed = {rename(key): value for key, value in state_dict.items()}
+    expected = module.state_dict()
+    missing = sorted(set(expected) - set(renamed))
+    unexpected = sorted(set(renamed) - set(expected))
+    wrong_shape = sorted(
+        f"{k} {tuple(renamed[k].shape)} != {tuple(expected[k].shape)}"
+        for k in set(expected) & set(renamed)
+        if renamed[k].shape != expected[k].shape
+    )
+    if missing or unexpected or wrong_shape:
+
+        def some(items):
+            return ", ".join(items[:5]) + (f" and {len(items) - 5} more" if len(items) > 5 else "")
+
+        problems = [
+            f"{len(missing)} missing ({some(missing)})" if missing else "",
+            f"{len(unexpected)} unexpected ({some(unexpected)})" if unexpected else "",
+            f"{len(wrong_shape)} of another shape ({some(wrong_shape)})" if wrong_shape else "",
+        ]
+        raise WeightsError(
+            f"{source} does not fit {type(module).__name__}: "
+            + "; ".join(p for p in problems if p)
+            + ". Is it the right checkpoint for this model?"
+        )
+    module.load_state_dict({k: v.to(expected[k].dtype) for k, v in renamed.items()}, strict=True)
+
+
+def strip_prefix(prefix: str) -> Callable[[str], str]:
+    """A renaming that drops one leading ``prefix`` when present."""
+    return lambda key: key[len(prefix) :] if key.startswith(prefix) else key
+
+
+def convert_checkpoint(source: Path, target: Path, trust_pickle: bool = False) -> int:
+    """Write the tensors of ``source`` (any layout ``read_state_dict`` accepts, or with
+    ``trust_pickle`` a checkpoint holding other Python objects) to a safetensors file."""
+    from safetensors.torch import save_file
+
+    if trust_pickle:
+        payload = torch.load(source, map_location="cpu", weights_only=False)  # the user vouched
+        tensors = payload.get("state_dict", payload) if isinstance(payload, Mapping) else payload
+        if not isinstance(tensors, Mapping):
+            raise WeightsError(f"{source.name}: no state dict inside.")
+        tensors = {k: v for k, v in tensors.items() if isinstance(v, torch.Tensor)}
+    else:
+        tensors = read_state_dict(source)
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(target))
+    return len(tensors)
