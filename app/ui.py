@@ -89,6 +89,7 @@ def build_demo(
 ) -> gr.Blocks:
     """The app. ``cache`` holds built matchers across sessions (one per process)."""
     cache = cache or MatcherCache()
+    scratch = tempfile.TemporaryDirectory(prefix="matchanything-exports-")
 
     def load(path: str | None, which: str) -> LoadedImage:
         if not path:
@@ -162,7 +163,7 @@ def build_demo(
         if outcome is None:
             raise gr.Error("Match a pair first; there is nothing to export yet.")
         _remove_folder(previous_folder)
-        folder = tempfile.mkdtemp(prefix="matchanything-export-")
+        folder = tempfile.mkdtemp(dir=scratch.name)
         stem = f"{Path(outcome.image0.name).stem}__{Path(outcome.image1.name).stem}"
         path = Path(folder) / f"matchanything_{stem}.zip"
         path.write_bytes(views.export_zip(outcome))
@@ -183,7 +184,9 @@ def build_demo(
         title="MatchAnything Studio", analytics_enabled=False, delete_cache=(900, 3600)
     ) as demo:
         outcome_state = gr.State(None)
-        export_folder = gr.State(None, delete_callback=_remove_folder)
+        # Each session's export lives in its own folder inside the app's scratch folder: removed
+        # when the session ends or after an hour, and all of it when the app stops.
+        export_folder = gr.State(None, time_to_live=3600, delete_callback=_remove_folder)
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         with gr.Tab("Match"):
             with gr.Row():

@@ -282,11 +282,12 @@ class ELoFTR(nn.Module):
         self.fine_preprocess = FinePreprocess(self.conf)
 
     def fuse(self) -> ELoFTR:
-        """Fold every RepVGG block into one convolution (call after loading weights)."""
+        """Fold every RepVGG block into one convolution (call after loading weights) and
+        store convolutions channels-last, which oneDNN runs faster on CPU."""
         for module in self.modules():
             if isinstance(module, RepVGGBlock) and module.fused is None:
                 module.fuse()
-        return self
+        return self.to(memory_format=torch.channels_last)
 
     def forward(
         self,
@@ -329,8 +330,13 @@ class ELoFTR(nn.Module):
         c0, c1 = (torch.nan_to_num(c, nan=0.0) for c in (c0, c1))
         out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
         scale = math.sqrt(c0.shape[1])
-        fine0 = self.fine_preprocess(c0 / scale, x2_0, x1_0)
-        fine1 = self.fine_preprocess(c1 / scale, x2_1, x1_1)
+        if c0.shape == c1.shape and x2_0.shape == x2_1.shape:
+            fine0, fine1 = self.fine_preprocess(
+                torch.cat([c0, c1]) / scale, torch.cat([x2_0, x2_1]), torch.cat([x1_0, x1_1])
+            ).chunk(2)
+        else:
+            fine0 = self.fine_preprocess(c0 / scale, x2_0, x1_0)
+            fine1 = self.fine_preprocess(c1 / scale, x2_1, x1_1)
         win0, win1 = fine_windows(fine0, fine1, out, self.conf["fine_window"])
         out.update(fine_matching(win0, win1, out, self.conf))
         return out
@@ -399,15 +405,22 @@ def _inside_border(h: int, w: int, mask, border: int, device) -> torch.Tensor:
 
 def fine_windows(fine0, fine1, coarse: dict, window: int):
     """Per coarse match, image 0's window x window pixels of its cell (M, window^2, C) and
-    image 1's cell with a one-pixel ring (M, (window + 2)^2, C), row-major."""
-    c = fine0.shape[1]
-    unfold0 = F.unfold(fine0, window, stride=window).reshape(1, c, window * window, -1)
-    unfold1 = F.unfold(fine1, window + 2, stride=window, padding=1).reshape(
-        1, c, (window + 2) ** 2, -1
+    image 1's cell with a one-pixel ring, zero outside the image (M, (window + 2)^2, C),
+    row-major. Only the matched cells are gathered."""
+
+    def gather(feature, cells, size, pad):
+        width = feature.shape[3] // window
+        feature = F.pad(feature[0], (pad, pad, pad, pad))  # (C, H + 2 pad, W + 2 pad)
+        offsets = torch.arange(size, device=feature.device)
+        rows = torch.div(cells, width, rounding_mode="floor")[:, None] * window + offsets
+        cols = (cells % width)[:, None] * window + offsets
+        patches = feature[:, rows[:, :, None], cols[:, None, :]]  # (C, M, size, size)
+        return patches.flatten(2).permute(1, 2, 0)
+
+    return (
+        gather(fine0, coarse["i_ids"], window, 0),
+        gather(fine1, coarse["j_ids"], window + 2, 1),
     )
-    win0 = unfold0.permute(0, 3, 2, 1)[coarse["b_ids"], coarse["i_ids"]]
-    win1 = unfold1.permute(0, 3, 2, 1)[coarse["b_ids"], coarse["j_ids"]]
-    return win0, win1
 
 
 def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: dict) -> dict:
