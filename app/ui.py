@@ -107,6 +107,7 @@ def build_demo(
             views.matches_view(outcome, inliers_only),
             views.warped_view(outcome),
             views.fusion_view(outcome, fusion_mode, alpha, tile),
+            views.certainty_view(outcome),
             transform_json(outcome),
             None,  # a previous export no longer matches: clear it
         )
@@ -175,6 +176,9 @@ def build_demo(
         missing = info.missing_weights()
         note = f"⚠ {missing}" if missing else f"{info.description}"
         return note, conf["resize_max"], conf["match_threshold"]
+
+    def show_certainty(outcome):
+        return gr.Image(visible=outcome is not None and outcome.matches.is_dense)
 
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
@@ -284,6 +288,13 @@ def build_demo(
                     fusion_mode = gr.Radio(
                         FUSION_MODES, value="blend", label="Fusion mode", elem_id="fusion_mode"
                     )
+                    certainty_image = gr.Image(
+                        label="Certainty of the dense warp (over image 0)",
+                        format="png",
+                        interactive=False,
+                        visible=False,
+                        elem_id="certainty",
+                    )
                     with gr.Row():
                         alpha = gr.Slider(
                             0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
@@ -310,6 +321,7 @@ def build_demo(
             matches_image,
             warped_image,
             fusion_image,
+            certainty_image,
             transform,
             export_file,
         ]
@@ -329,7 +341,7 @@ def build_demo(
             ],
             outputs,
             api_name="match",
-        )
+        ).then(show_certainty, outcome_state, certainty_image, api_visibility="private")
         reestimate_button.click(
             on_reestimate,
             [outcome_state, model, method, threshold, *view_inputs],

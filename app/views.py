@@ -46,6 +46,15 @@ def fusion_view(outcome: PairOutcome, mode: str, alpha: float, tile: int) -> np.
     return for_display(pipeline.fusion(outcome, mode, **params))
 
 
+def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
+    """A dense matcher's certainty over image 0 with its colour bar; None for others."""
+    certainty = outcome.matches.certainty
+    if certainty is None:
+        return None
+    overlay = for_display(render.certainty_overlay(outcome.image0.rgb, certainty))
+    return render.with_legend(overlay, render.legend_colorbar(overlay.shape[1], "certainty"))
+
+
 def info_markdown(outcome: PairOutcome) -> str:
     """Counts, timings and the fit's outcome, for the results panel."""
     geometry, image0, image1 = outcome.geometry, outcome.image0, outcome.image1

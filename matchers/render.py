@@ -171,6 +171,17 @@ def _dark_text(strip: np.ndarray, text: str, position: tuple[int, int]) -> None:
     cv2.putText(strip, text, position, _FONT, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
 
 
+def certainty_overlay(image: np.ndarray, certainty: np.ndarray, alpha: float = 0.6) -> np.ndarray:
+    """A dense matcher's certainty (h, w) in [0, 1] as a viridis heat map over a grey copy
+    of ``image`` (certainty is resized to the image)."""
+    height, width = image.shape[:2]
+    heat = cv2.resize(
+        np.asarray(certainty, np.float32), (width, height), interpolation=cv2.INTER_LINEAR
+    )
+    colours = colormap(heat.reshape(-1)).reshape(height, width, 3)
+    return blend(colours, as_rgb(grey(image)), alpha)
+
+
 # Fusion overlays: both inputs are image 0 warped onto image 1's grid and image 1,
 # (H1, W1[, 3]) uint8 of the same size.
 

@@ -36,7 +36,10 @@ def match(client, path0, path1, **settings):
 def test_match_reestimate_and_export(app_url, tmp_path):
     path0, path1, _ = write_pair(tmp_path)
     client = Client(app_url, verbose=False)
-    info, matches_png, warped_png, fusion_png, transform, download = match(client, path0, path1)
+    info, matches_png, warped_png, fusion_png, certainty_png, transform, download = match(
+        client, path0, path1
+    )
+    assert certainty_png is None  # sparse matcher
     count = transform["num_matches"]
     assert count > 50 and f"**{count} matches**" in info and transform["success"]
     assert download is None
@@ -69,7 +72,7 @@ def test_corrupt_upload_is_a_message_and_the_app_keeps_serving(app_url, tmp_path
     for bad, message in ((broken, "truncated or corrupt"), (text, "not a recognised image")):
         with pytest.raises(Exception, match=message):
             match(client, bad, path1)
-    _, _, _, _, transform, _ = match(client, path0, path1)
+    *_, transform, _ = match(client, path0, path1)
     assert transform["success"]
 
 
@@ -90,7 +93,7 @@ def test_16bit_tiff_pair(app_url, tmp_path):
 def test_too_few_matches_is_reported(app_url, tmp_path):
     blank = tmp_path / "blank.png"
     Image.fromarray(np.zeros((120, 160), np.uint8)).save(blank)
-    info, _, warped, fusion, transform, _ = match(Client(app_url, verbose=False), blank, blank)
+    info, _, warped, fusion, _, transform, _ = match(Client(app_url, verbose=False), blank, blank)
     assert "No affine" in info and "needs at least" in info
     assert transform["success"] is False and warped is None and fusion is None
 

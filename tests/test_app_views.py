@@ -5,7 +5,8 @@ from helpers import write_pair
 
 from app import views
 from app.pipeline import match_pair
-from matchers import create_matcher, load_image
+from matchers import Matches, create_matcher, load_image
+from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions
 
 
@@ -51,3 +52,27 @@ def test_fundamental_shows_the_rectified_pair_and_no_fusion(tmp_path):
     assert outcome.geometry.success
     assert views.warped_view(outcome).shape[1] > 800  # two images side by side
     assert views.fusion_view(outcome, "blend", 0.5, 64) is None
+
+
+class DenseStub(Matcher):
+    """A dense matcher stand-in: identity warp with a left-to-right certainty ramp."""
+
+    def _match(self, image0, image1):
+        height, width = image0.shape[:2]
+        ys, xs = np.mgrid[0:height:8, 0:width:8]
+        points = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32)
+        certainty = np.tile(np.linspace(0, 1, width, dtype=np.float32), (height, 1))
+        warp = np.dstack(np.meshgrid(np.arange(width), np.arange(height))).astype(np.float32)
+        return Matches(points, points, np.ones(len(points)), warp=warp, certainty=certainty)
+
+
+def test_certainty_view_only_for_dense_matchers(tmp_path):
+    sparse = outcome_for(tmp_path)
+    assert views.certainty_view(sparse) is None
+    dense = match_pair(
+        sparse.image0, sparse.image1, DenseStub(), "dense-stub", EstimatorOptions("affine")
+    )
+    heat = views.certainty_view(dense)
+    assert heat.shape[1] == 400 and heat.shape[0] == 300 + 40  # overlay + colour bar
+    left, right = heat[150, 5].astype(int), heat[150, 394].astype(int)
+    assert left[2] > left[1] and right[0] > left[0] + 60  # viridis: blue-purple at 0, yellow at 1
