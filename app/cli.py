@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +151,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
     )
 
+    view3d = commands.add_parser(
+        "view3d", help="relative pose and triangulated points of a pair or a sequence, in viser"
+    )
+    view3d.add_argument(
+        "inputs", type=Path, nargs="+", help="two images, or one folder of frames (a sequence)"
+    )
+    view3d.add_argument("--matcher", default=DEFAULT_MATCHER, choices=sorted(REGISTRY))
+    view3d.add_argument(
+        "--fov",
+        type=float,
+        default=None,
+        help="assumed horizontal field of view in degrees (default: EXIF, else 60)",
+    )
+    view3d.add_argument("--intrinsics0", type=_intrinsics, metavar="FX,FY,CX,CY")
+    view3d.add_argument("--intrinsics1", type=_intrinsics, metavar="FX,FY,CX,CY")
+    view3d.add_argument("--calib", type=Path, help="KITTI calib.txt (P0 gives the intrinsics)")
+    view3d.add_argument("--poses", type=Path, help="KITTI poses.txt (camera-to-world per frame)")
+    view3d.add_argument("--step", type=int, default=1, help="frame step in a sequence")
+    view3d.add_argument("--max-frames", type=int, default=20, help="frames used from a sequence")
+    view3d.add_argument(
+        "--threshold", type=float, default=1.0, help="epipolar inlier threshold (px)"
+    )
+    view3d.add_argument("--ply", type=Path, help="write the points as PLY")
+    view3d.add_argument("--glb", type=Path, help="write points and camera frustums as GLB")
+    view3d.add_argument("--host", default="127.0.0.1")
+    view3d.add_argument("--port", type=int, default=8080)
+    view3d.add_argument("--no-serve", action="store_true", help="write the files and exit")
+
     convert = commands.add_parser(
         "convert-checkpoint", help="rewrite a checkpoint as safetensors (tensors only)"
     )
@@ -258,6 +287,63 @@ def run_list(args) -> int:
     return 0
 
 
+def run_view3d(args) -> int:
+    from matchers.reconstruction import sequence_scene, two_view_scene
+    from matchers.scene_export import write_glb, write_ply
+
+    from .scene_inputs import frames_in, intrinsics_for, kitti_intrinsics, kitti_poses
+
+    matcher = create_matcher(args.matcher)
+    if len(args.inputs) == 1 and args.inputs[0].is_dir():
+        paths = frames_in(args.inputs[0])[:: args.step][: args.max_frames]
+        images = [load_image(p) for p in paths]
+        K = kitti_intrinsics(args.calib) if args.calib else intrinsics_for(images[0], args.fov)
+        poses = None
+        if args.poses:
+            indices = [int(p.stem) for p in paths]
+            poses = [kitti_poses(args.poses)[i] for i in indices]
+        pairs = []
+        for i in range(len(images) - 1):
+            print(f"matching frames {paths[i].name} and {paths[i + 1].name}", flush=True)
+            pairs.append(matcher.match(images[i].rgb, images[i + 1].rgb))
+        scene = sequence_scene(
+            [im.rgb for im in images], [p.name for p in paths], pairs, K, poses, args.threshold
+        )
+    elif len(args.inputs) == 2:
+        image0, image1 = (load_image(p) for p in args.inputs)
+        K0 = args.intrinsics0 if args.intrinsics0 is not None else intrinsics_for(image0, args.fov)
+        K1 = args.intrinsics1 if args.intrinsics1 is not None else intrinsics_for(image1, args.fov)
+        result = two_view_scene(
+            image0.rgb, image1.rgb, matcher.match(image0.rgb, image1.rgb), K0, K1, args.threshold
+        )
+        if not result.success:
+            print(f"error: no relative pose: {result.reason}", file=sys.stderr)
+            return 2
+        scene = result.scene
+        angle = np.degrees(np.arccos(np.clip((np.trace(result.R) - 1) / 2, -1, 1)))
+        print(
+            f"{result.num_inliers} inliers; rotation {angle:.2f} deg, "
+            f"translation direction {np.round(result.t, 3).tolist()}"
+        )
+    else:
+        raise ValueError("view3d takes two images or one folder of frames")
+    print(f"{len(scene.cameras)} cameras, {len(scene.points)} points")
+    for path, writer in ((args.ply, write_ply), (args.glb, write_glb)):
+        if path:
+            writer(scene, path)
+            print(f"wrote {path}")
+    if not args.no_serve:
+        from .view3d import SceneViewer
+
+        viewer = SceneViewer(scene, args.host, args.port)
+        print(f"3D view at http://{args.host}:{args.port}  (Ctrl+C to stop)", flush=True)
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            viewer.stop()
+    return 0
+
+
 def run_convert(args) -> int:
     from matchers.weights import convert_checkpoint
 
@@ -272,6 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         "match": run_match,
         "eval": run_eval,
         "serve": run_serve,
+        "view3d": run_view3d,
         "list": run_list,
         "convert-checkpoint": run_convert,
     }

@@ -3,8 +3,16 @@
 from __future__ import annotations
 
 import os
+import socket
 
 from matchers.imageio import DEFAULT_MAX_PIXELS
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A port nobody listens on right now."""
+    with socket.socket() as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
 
 
 def parse_auth(text: str | None) -> tuple[str, str] | None:
@@ -32,7 +40,7 @@ def launch(
     from .ui import EXAMPLES_DIR, build_demo
 
     credentials = parse_auth(auth)
-    demo = build_demo(max_pixels=max_pixels)
+    demo = build_demo(max_pixels=max_pixels, host=host)
     demo.queue(default_concurrency_limit=concurrency, max_size=64)
     demo.launch(
         server_name=host,

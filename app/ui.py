@@ -17,12 +17,15 @@ import gradio as gr
 
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
+from matchers.reconstruction import DEFAULT_FOV_DEG, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.weights import WeightsError
 
 from . import views
 from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
+from .scene_inputs import intrinsics_for
+from .view3d import SceneViewer
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
 APP_MODELS = ("affine", "similarity", "homography", "fundamental")
@@ -77,6 +80,11 @@ def matcher_label(info) -> str:
     return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
 
 
+def stop_viewer(viewer) -> None:
+    if viewer is not None:
+        viewer.stop()
+
+
 def _remove_folder(folder: str | None) -> None:
     if folder:
         shutil.rmtree(folder, ignore_errors=True)
@@ -86,8 +94,10 @@ def build_demo(
     cache: MatcherCache | None = None,
     max_pixels: int = DEFAULT_MAX_PIXELS,
     examples_dir: Path = EXAMPLES_DIR,
+    host: str = "127.0.0.1",
 ) -> gr.Blocks:
-    """The app. ``cache`` holds built matchers across sessions (one per process)."""
+    """The app. ``cache`` holds built matchers across sessions (one per process); 3D
+    views are served by viser on ``host`` (the app's own interface)."""
     cache = cache or MatcherCache()
     scratch = tempfile.TemporaryDirectory(prefix="matchanything-exports-")
 
@@ -180,6 +190,26 @@ def build_demo(
     def show_certainty(outcome):
         return gr.Image(visible=outcome is not None and outcome.matches.is_dense)
 
+    @user_errors
+    def on_view3d(outcome, fov_deg, previous, progress=gr.Progress()):
+        if outcome is None:
+            raise gr.Error("Match a pair first; the 3D view is built from its matches.")
+        progress(0.2, desc="Relative pose and triangulation")
+        K0 = intrinsics_for(outcome.image0, None if outcome.image0.focal_35mm else fov_deg)
+        K1 = intrinsics_for(outcome.image1, None if outcome.image1.focal_35mm else fov_deg)
+        result = two_view_scene(outcome.image0.rgb, outcome.image1.rgb, outcome.matches, K0, K1)
+        if not result.success:
+            raise gr.Error(f"No 3D interpretation: {result.reason}")
+        stop_viewer(previous)
+        viewer = SceneViewer(result.scene, host=host)
+        where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"
+        link = (
+            f"**[Open the 3D view](http://{'127.0.0.1' if host == '0.0.0.0' else host}:"
+            f"{viewer.port}/)** — served by viser on port {viewer.port} of {where}; "
+            f"{len(result.scene.points)} points, {result.num_inliers} pose inliers."
+        )
+        return link, viewer
+
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
         return gr.Dropdown(choices=choices, value=method if method in choices else "ransac")
@@ -191,6 +221,7 @@ def build_demo(
         # Each session's export lives in its own folder inside the app's scratch folder: removed
         # when the session ends or after an hour, and all of it when the app stops.
         export_folder = gr.State(None, time_to_live=3600, delete_callback=_remove_folder)
+        viewer_state = gr.State(None, time_to_live=3600, delete_callback=stop_viewer)
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         with gr.Tab("Match"):
             with gr.Row():
@@ -307,6 +338,18 @@ def build_demo(
                         export_file = gr.File(
                             label="Download", interactive=False, elem_id="export_file"
                         )
+                    with gr.Accordion(
+                        "3D view (relative pose and triangulated inliers)", open=False
+                    ):
+                        fov = gr.Slider(
+                            20,
+                            120,
+                            value=DEFAULT_FOV_DEG,
+                            step=1,
+                            label="Field of view (deg, horizontal) if no EXIF focal length",
+                        )
+                        view3d_button = gr.Button("Open 3D view", elem_id="view3d")
+                        view3d_link = gr.Markdown(elem_id="view3d_link")
 
         file0.change(on_preview, file0, preview0, api_visibility="private")
         file1.change(on_preview, file1, preview1, api_visibility="private")
@@ -363,5 +406,11 @@ def build_demo(
             [outcome_state, export_folder],
             [export_file, export_folder],
             api_name="export",
+        )
+        view3d_button.click(
+            on_view3d,
+            [outcome_state, fov, viewer_state],
+            [view3d_link, viewer_state],
+            api_name="view3d",
         )
     return demo

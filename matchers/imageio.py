@@ -29,6 +29,8 @@ _SIGNATURES = (
     (b"BM", "BMP"),
 )
 _EXIF_ORIENTATION = 0x0112
+_EXIF_IFD = 0x8769
+_EXIF_FOCAL_35MM = 0xA405
 
 
 class ImageLoadError(ValueError):
@@ -44,12 +46,14 @@ class LoadedImage:
         rgb: (H, W, 3) uint8 display/matching version of ``original``.
         name: file name or label, for messages and exports.
         format: detected container format ("PNG", "TIFF", ...).
+        focal_35mm: EXIF FocalLengthIn35mmFilm when the file has it (for 3D views).
     """
 
     original: np.ndarray
     rgb: np.ndarray
     name: str
     format: str
+    focal_35mm: float | None = None
 
     @property
     def width(self) -> int:
@@ -99,13 +103,13 @@ def load_image(
     if kind is None:
         raise ImageLoadError(f"{label}: not a recognised image file (expected {SUPPORTED}).")
     if kind == "TIFF":
-        pixels = _decode_tiff(data, label, max_pixels)
+        pixels, focal = _decode_tiff(data, label, max_pixels), None
     else:
-        pixels = _decode_with_pillow(data, label, max_pixels)
+        pixels, focal = _decode_with_pillow(data, label, max_pixels)
     pixels.setflags(write=False)
     rgb = to_display_rgb(pixels)
     rgb.setflags(write=False)
-    return LoadedImage(original=pixels, rgb=rgb, name=label, format=kind)
+    return LoadedImage(original=pixels, rgb=rgb, name=label, format=kind, focal_35mm=focal)
 
 
 def _check_size(width: int, height: int, label: str, max_pixels: int) -> None:
@@ -118,13 +122,18 @@ def _check_size(width: int, height: int, label: str, max_pixels: int) -> None:
         )
 
 
-def _decode_with_pillow(data: bytes, label: str, max_pixels: int) -> np.ndarray:
+def _decode_with_pillow(
+    data: bytes, label: str, max_pixels: int
+) -> tuple[np.ndarray, float | None]:
+    """Pixels with orientation applied, and the EXIF 35 mm focal length when present."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # size is checked below; odd metadata is not news
             image = Image.open(io.BytesIO(data))
             _check_size(image.width, image.height, label, max_pixels)
-            orientation = image.getexif().get(_EXIF_ORIENTATION, 1)
+            exif = image.getexif()
+            orientation = exif.get(_EXIF_ORIENTATION, 1)
+            focal = exif.get_ifd(_EXIF_IFD).get(_EXIF_FOCAL_35MM) if exif else None
             image.load()
     except ImageLoadError:
         raise
@@ -132,7 +141,7 @@ def _decode_with_pillow(data: bytes, label: str, max_pixels: int) -> np.ndarray:
         raise ImageLoadError(f"{label}: refused as a decompression bomb ({error}).") from error
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as error:
         raise ImageLoadError(f"{label}: the file is truncated or corrupt ({error}).") from error
-    return orient(_pillow_to_array(image), orientation)
+    return orient(_pillow_to_array(image), orientation), float(focal) if focal else None
 
 
 def _pillow_to_array(image: Image.Image) -> np.ndarray:
@@ -162,7 +171,7 @@ def _decode_tiff(data: bytes, label: str, max_pixels: int) -> np.ndarray:
     except ImageLoadError:
         raise
     except Exception:  # noqa: BLE001 - tifffile lacks a codec or the file is odd: try Pillow
-        return _decode_with_pillow(data, label, max_pixels)
+        return _decode_with_pillow(data, label, max_pixels)[0]
     pixels = np.squeeze(pixels)
     if pixels.ndim == 3 and samples > 1 and pixels.shape[0] == samples != pixels.shape[-1]:
         pixels = np.moveaxis(pixels, 0, -1)  # planar configuration -> (H, W, C)

@@ -25,9 +25,7 @@ def data_dir() -> Path:
 @pytest.fixture(scope="session")
 def app_url():
     """The app served in this process on a free local port, as ``matchanything serve`` does."""
-    from helpers import free_port
-
-    from app.server import launch
+    from app.server import free_port, launch
 
     demo = launch(port=free_port(), block=False)
     yield demo.local_url

@@ -1,6 +1,4 @@
-"""Test helpers: synthetic images and pairs, a free port."""
-
-import socket
+"""Test helpers: synthetic images and pairs."""
 
 import cv2
 import numpy as np
@@ -53,9 +51,3 @@ def write_pair(folder, width: int = 640, height: int = 480, seed: int = 5, dtype
             Image.fromarray(image).save(path)
         paths.append(path)
     return paths[0], paths[1], H
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]

@@ -2,10 +2,10 @@
 
 import pytest
 from gradio_client import Client, handle_file
-from helpers import free_port, write_pair
+from helpers import write_pair
 from PIL import Image
 
-from app.server import launch, parse_auth
+from app.server import free_port, launch, parse_auth
 
 
 def test_parse_auth():

@@ -197,3 +197,12 @@ def test_refuses_decompression_bomb_before_decoding():
 def test_refuses_huge_tiff_before_decoding():
     with pytest.raises(ImageLoadError, match="megapixels"):
         load_image(tiff_bytes(np.zeros((100, 100), np.uint8)), max_pixels=5000)
+
+
+def test_exif_35mm_focal_length_is_kept():
+    picture = Image.fromarray(RGB)
+    exif = picture.getexif()
+    exif.get_ifd(0x8769)[0xA405] = 28
+    image = load_image(encoded(picture, "JPEG", exif=exif))
+    assert image.focal_35mm == 28.0
+    assert load_image(encoded(picture, "PNG")).focal_35mm is None

@@ -1,0 +1,46 @@
+"""Inputs of the 3D view: frames of a sequence, intrinsics, KITTI calibration and poses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from matchers.imageio import LoadedImage
+from matchers.reconstruction import (
+    DEFAULT_FOV_DEG,
+    intrinsics_from_focal_35mm,
+    intrinsics_from_fov,
+    world_to_camera,
+)
+
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+
+
+def frames_in(folder: Path) -> list[Path]:
+    """Image files of a folder (or its image_l/ subfolder, KITTI's layout), sorted by name."""
+    if (folder / "image_l").is_dir():
+        folder = folder / "image_l"
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+    if len(frames) < 2:
+        raise ValueError(f"{folder} holds fewer than two frames")
+    return frames
+
+
+def intrinsics_for(image: LoadedImage, fov_deg: float | None) -> np.ndarray:
+    """An explicit FOV wins, then the EXIF 35 mm focal length, then the default FOV."""
+    if fov_deg is None and image.focal_35mm:
+        return intrinsics_from_focal_35mm(image.width, image.height, image.focal_35mm)
+    return intrinsics_from_fov(image.width, image.height, fov_deg or DEFAULT_FOV_DEG)
+
+
+def kitti_intrinsics(calib: Path) -> np.ndarray:
+    """K of the left grey camera: the first row (P0) of KITTI's calib.txt."""
+    first = calib.read_text().split("\n")[0].split()
+    values = [float(v) for v in first if not v.endswith(":")]
+    return np.array(values[:12]).reshape(3, 4)[:, :3]
+
+
+def kitti_poses(poses: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """World-to-camera (R, t) per frame from KITTI's poses.txt (camera-to-world rows)."""
+    return [world_to_camera(row.reshape(3, 4)) for row in np.loadtxt(poses).reshape(-1, 12)]
