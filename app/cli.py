@@ -179,6 +179,44 @@ def build_parser() -> argparse.ArgumentParser:
     view3d.add_argument("--port", type=int, default=8080)
     view3d.add_argument("--no-serve", action="store_true", help="write the files and exit")
 
+    tracks = commands.add_parser(
+        "tracks", help="video pseudo ground truth: coarse-to-fine tracks, distant pairs, .rrd"
+    )
+    tracks.add_argument(
+        "inputs",
+        type=Path,
+        nargs="+",
+        help="video files, folders of frames or zips of frames (one sequence each)",
+    )
+    tracks.add_argument(
+        "--out", type=Path, required=True, help="output folder (one subfolder per sequence)"
+    )
+    tracks.add_argument("--matcher", default=DEFAULT_MATCHER, choices=sorted(REGISTRY))
+    tracks.add_argument(
+        "--set",
+        type=_option,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="matcher option",
+    )
+    tracks.add_argument("--interval", type=int, default=4, help="keep every N-th frame (paper: 4)")
+    tracks.add_argument("--max-frames", type=int, help="kept frames at most")
+    tracks.add_argument(
+        "--next-frames", type=int, default=10, help="K: match with the next K frames"
+    )
+    tracks.add_argument(
+        "--merge-window", type=int, default=7, help="NMS window in pixels (paper 7; 1 = GIM-style)"
+    )
+    tracks.add_argument("--no-refine", action="store_true", help="skip the sub-pixel refinement")
+    tracks.add_argument(
+        "--min-gap", type=int, default=20, help="D: frames apart (original numbering)"
+    )
+    tracks.add_argument("--min-covisible", type=int, default=300, help="M: co-visible tracks")
+    tracks.add_argument("--min-motion", type=float, default=30.0, help="P: mean motion in pixels")
+    tracks.add_argument("--workers", type=int, default=1, help="sequences processed in parallel")
+    tracks.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
+
     convert = commands.add_parser(
         "convert-checkpoint", help="rewrite a checkpoint as safetensors (tensors only)"
     )
@@ -344,6 +382,37 @@ def run_view3d(args) -> int:
     return 0
 
 
+def run_tracks(args) -> int:
+    from pretrain.tracks import TrackConfig
+
+    from .tracks_job import TrackJob, run_jobs
+
+    config = TrackConfig(
+        next_frames=args.next_frames,
+        merge_window=args.merge_window,
+        refine=not args.no_refine,
+        min_frame_gap=args.min_gap,
+        min_covisible=args.min_covisible,
+        min_motion=args.min_motion,
+    )
+    jobs = [
+        TrackJob(
+            source=path,
+            out=args.out / path.stem if len(args.inputs) > 1 else args.out,
+            matcher=args.matcher,
+            matcher_options=dict(args.set),
+            config=config,
+            interval=args.interval,
+            max_frames=args.max_frames,
+            rrd=not args.no_rrd,
+        )
+        for path in args.inputs
+    ]
+    for summary in run_jobs(jobs, args.workers):
+        print(summary)
+    return 0
+
+
 def run_convert(args) -> int:
     from matchers.weights import convert_checkpoint
 
@@ -359,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
         "eval": run_eval,
         "serve": run_serve,
         "view3d": run_view3d,
+        "tracks": run_tracks,
         "list": run_list,
         "convert-checkpoint": run_convert,
     }

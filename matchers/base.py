@@ -59,6 +59,18 @@ class Matcher(ABC):
         matches = self._match(image0, image1)
         return matches.above(self.conf["match_threshold"]).strongest(self.conf["max_matches"])
 
+    def match_pairs(
+        self, images: list[np.ndarray], pairs: list[tuple[int, int]], progress=None
+    ) -> dict[tuple[int, int], Matches]:
+        """Matches of many pairs (i, j) of ``images``; a matcher may reuse work per image.
+        ``progress(fraction, text)`` is called after each pair."""
+        found = {}
+        for done, (i, j) in enumerate(pairs):
+            found[(i, j)] = self.match(images[i], images[j])
+            if progress:
+                progress((done + 1) / len(pairs), f"matched images {i} and {j}")
+        return found
+
     @abstractmethod
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         """Matches in original pixels of the two images, in any order."""

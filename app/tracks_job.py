@@ -1,0 +1,58 @@
+"""One tracks job per sequence, run here or in a pool of worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from matchers.registry import create_matcher
+from pretrain.output import write_outputs
+from pretrain.tracks import TrackConfig, build_tracks
+from pretrain.video import read_frames
+
+
+@dataclass(frozen=True)
+class TrackJob:
+    """Everything one sequence needs; picklable, so workers can run it."""
+
+    source: Path
+    out: Path
+    matcher: str
+    matcher_options: dict = field(default_factory=dict)
+    config: TrackConfig = TrackConfig()
+    interval: int = 4
+    max_frames: int | None = None
+    rrd: bool = True
+
+    def run(self, progress=None) -> str:
+        """Build the tracks, write pairs.npz, stats.json and tracks.rrd; a summary line."""
+        frames = read_frames(self.source, self.interval, self.max_frames)
+        result = build_tracks(
+            frames, create_matcher(self.matcher, **self.matcher_options), self.config, progress
+        )
+        written = list(write_outputs(result, self.out))
+        if self.rrd:
+            from .tracks_rerun import write_recording
+
+            written.append(write_recording(result, self.out / "tracks.rrd"))
+        stats = result.stats()
+        return (
+            f"{self.source.name}: {stats['frames']} frames, {stats['tracks']} tracks "
+            f"(mean length {stats['mean_track_length']:.2f}), {stats['selected_pairs']} pairs "
+            f"-> {', '.join(str(p) for p in written)}"
+        )
+
+
+def _run(job: TrackJob) -> str:
+    return job.run()
+
+
+def run_jobs(jobs: list[TrackJob], workers: int = 1):
+    """Summaries of the jobs as they finish (sequences are independent)."""
+    if workers <= 1 or len(jobs) == 1:
+        for job in jobs:
+            yield job.run()
+        return
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap_unordered(_run, jobs)

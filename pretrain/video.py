@@ -1,0 +1,94 @@
+"""Frames of a sequence: a video file, a folder of images or a zip of images."""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from matchers.imageio import ImageLoadError, load_image
+
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+
+
+@dataclass(frozen=True, eq=False)
+class Frames:
+    """Subsampled frames of one sequence.
+
+    Attributes:
+        images: (H, W, 3) uint8 RGB per kept frame, all the same size.
+        indices: original frame number of each kept frame.
+        names: file name (or "frame_000123") of each kept frame.
+    """
+
+    images: tuple[np.ndarray, ...]
+    indices: tuple[int, ...]
+    names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def _select(total: int, interval: int, max_frames: int | None) -> list[int]:
+    chosen = list(range(0, total, max(interval, 1)))
+    return chosen[:max_frames] if max_frames else chosen
+
+
+def read_frames(source: str | Path, interval: int = 4, max_frames: int | None = None) -> Frames:
+    """Every ``interval``-th frame (the paper subsamples by 4), at most ``max_frames``.
+
+    Raises:
+        ImageLoadError: unreadable input, fewer than two frames or frames of different sizes.
+    """
+    path = Path(source)
+    if path.is_dir():
+        if (path / "image_l").is_dir():  # KITTI layout
+            path = path / "image_l"
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+        chosen = _select(len(files), interval, max_frames)
+        frames = [(i, files[i].name, load_image(files[i]).rgb) for i in chosen]
+    elif zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            members = sorted(
+                n
+                for n in archive.namelist()
+                if Path(n).suffix.lower() in FRAME_SUFFIXES and not n.startswith("__MACOSX")
+            )
+            chosen = _select(len(members), interval, max_frames)
+            frames = [
+                (
+                    i,
+                    Path(members[i]).name,
+                    load_image(archive.read(members[i]), name=Path(members[i]).name).rgb,
+                )
+                for i in chosen
+            ]
+    else:
+        frames = _read_video(path, interval, max_frames)
+    if len(frames) < 2:
+        raise ImageLoadError(f"{path.name}: fewer than two frames to track (found {len(frames)}).")
+    if len({image.shape for _, _, image in frames}) > 1:
+        raise ImageLoadError(f"{path.name}: frames differ in size.")
+    indices, names, images = zip(*frames, strict=True)
+    return Frames(tuple(images), tuple(indices), tuple(names))
+
+
+def _read_video(path: Path, interval: int, max_frames: int | None):
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise ImageLoadError(f"{path.name}: not a readable video, image folder or zip of images.")
+    frames, index = [], 0
+    while True:
+        ok, bgr = capture.read()
+        if not ok:
+            break
+        if index % max(interval, 1) == 0:
+            frames.append((index, f"frame_{index:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+            if max_frames and len(frames) >= max_frames:
+                break
+        index += 1
+    capture.release()
+    return frames
