@@ -378,7 +378,7 @@ def run_view3d(args) -> int:
         try:
             threading.Event().wait()
         except KeyboardInterrupt:
-            viewer.stop()
+            viewer.close()
     return 0
 
 

@@ -42,9 +42,25 @@ def _side_by_side(image0: np.ndarray, image1: np.ndarray) -> np.ndarray:
 def write_recording(result: TrackResult, path: Path, max_pairs: int = 200) -> Path:
     """Log ``result`` to an .rrd file at ``path`` (at most ``max_pairs`` raw pairs)."""
     import rerun as rr
+    import rerun.blueprint as rrb
 
+    layout = rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Spatial2DView(origin="frames/image", name="frame: raw, merged, tracks, refinement"),
+            rrb.Horizontal(
+                rrb.Spatial2DView(origin="raw_pairs/canvas", name="matched pair"),
+                rrb.Spatial2DView(origin="selected/canvas", name="selected pair"),
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin="stats", name="stats"),
+                rrb.TextDocumentView(origin="stats/summary", name="summary"),
+            ),
+            row_shares=[3, 2, 2],
+        ),
+        collapse_panels=True,
+    )
     recording = rr.RecordingStream("matchanything_tracks", recording_id=str(uuid.uuid4()))
-    recording.save(str(path))
+    recording.save(str(path), default_blueprint=layout)
     frames, tracks = result.frames, result.tracks
     width = frames.images[0].shape[1]
     observations_before = tracks.points - tracks.offsets

@@ -20,11 +20,14 @@ from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, lo
 from matchers.reconstruction import DEFAULT_FOV_DEG, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.weights import WeightsError
+from pretrain.tracks import TrackConfig
 
 from . import views
 from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
+from .rerun_viewer import RerunWebViewer
 from .scene_inputs import intrinsics_for
+from .tracks_job import TrackJob
 from .view3d import SceneViewer
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
@@ -80,9 +83,23 @@ def matcher_label(info) -> str:
     return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
 
 
-def stop_viewer(viewer) -> None:
-    if viewer is not None:
-        viewer.stop()
+def close_resource(resource) -> None:
+    """State clean-up of a session's 3D viewer or tracks session."""
+    if resource is not None:
+        resource.close()
+
+
+class TracksSession:
+    """One user's tracks run: its output folder and the rerun viewer showing it."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+        self.viewer: RerunWebViewer | None = None
+
+    def close(self) -> None:
+        if self.viewer is not None:
+            self.viewer.close()
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def _remove_folder(folder: str | None) -> None:
@@ -200,7 +217,7 @@ def build_demo(
         result = two_view_scene(outcome.image0.rgb, outcome.image1.rgb, outcome.matches, K0, K1)
         if not result.success:
             raise gr.Error(f"No 3D interpretation: {result.reason}")
-        stop_viewer(previous)
+        close_resource(previous)
         viewer = SceneViewer(result.scene, host=host)
         where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"
         link = (
@@ -209,6 +226,52 @@ def build_demo(
             f"{len(result.scene.points)} points, {result.num_inliers} pose inliers."
         )
         return link, viewer
+
+    @user_errors
+    def on_tracks(
+        path,
+        matcher_name,
+        interval,
+        next_frames,
+        merge_window,
+        max_frames,
+        min_gap,
+        min_covisible,
+        min_motion,
+        previous,
+        progress=gr.Progress(),
+    ):
+        if not path:
+            raise gr.Error("Upload a video or a zip of frames first.")
+        if previous is not None:
+            previous.close()
+        session = TracksSession(Path(tempfile.mkdtemp(dir=scratch.name)))
+        config = TrackConfig(
+            next_frames=int(next_frames),
+            merge_window=int(merge_window),
+            min_frame_gap=int(min_gap),
+            min_covisible=int(min_covisible),
+            min_motion=float(min_motion),
+        )
+        job = TrackJob(
+            Path(path),
+            session.folder,
+            matcher_name,
+            config=config,
+            interval=int(interval),
+            max_frames=int(max_frames) or None,
+        )
+        progress(0.0, desc="Reading frames")
+        summary = job.run(lambda fraction, text: progress(fraction, desc=text))
+        progress(0.97, desc="Starting the rerun viewer")
+        session.viewer = RerunWebViewer(session.folder / "tracks.rrd", host=host)
+        stats = json.loads((session.folder / "stats.json").read_text())
+        files = [str(session.folder / name) for name in ("tracks.rrd", "pairs.npz", "stats.json")]
+        frame = (
+            f'<iframe src="{session.viewer.url}" style="width:100%;height:720px;border:0" '
+            f'title="rerun viewer"></iframe>'
+        )
+        return summary.split(" -> ")[0], stats, files, frame, session
 
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
@@ -221,7 +284,8 @@ def build_demo(
         # Each session's export lives in its own folder inside the app's scratch folder: removed
         # when the session ends or after an hour, and all of it when the app stops.
         export_folder = gr.State(None, time_to_live=3600, delete_callback=_remove_folder)
-        viewer_state = gr.State(None, time_to_live=3600, delete_callback=stop_viewer)
+        viewer_state = gr.State(None, time_to_live=3600, delete_callback=close_resource)
+        tracks_state = gr.State(None, time_to_live=3600, delete_callback=close_resource)
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         with gr.Tab("Match"):
             with gr.Row():
@@ -351,6 +415,52 @@ def build_demo(
                         view3d_button = gr.Button("Open 3D view", elem_id="view3d")
                         view3d_link = gr.Markdown(elem_id="view3d_link")
 
+        with gr.Tab("Tracks"):
+            gr.Markdown(
+                "Video pseudo ground truth: every frame is matched with its next frames, the "
+                "matches are merged into tracks, refined, and distant pairs are selected and "
+                "verified. Each stage is recorded for the rerun viewer below."
+            )
+            with gr.Row():
+                with gr.Column(scale=1):
+                    tracks_file = gr.File(label="Video, or zip of frames", elem_id="tracks_file")
+                    tracks_matcher = gr.Dropdown(
+                        [(matcher_label(info), name) for name, info in REGISTRY.items()],
+                        value=DEFAULT_MATCHER,
+                        label="Matcher",
+                    )
+                    interval = gr.Number(4, precision=0, minimum=1, label="Keep every N-th frame")
+                    next_frames = gr.Number(
+                        10, precision=0, minimum=1, label="Match with the next K frames"
+                    )
+                    merge_window = gr.Radio(
+                        [("7x7 NMS (paper)", 7), ("within 1 px (GIM)", 1)], value=7, label="Merge"
+                    )
+                    max_frames = gr.Number(
+                        40, precision=0, minimum=0, label="Frames at most (0 = all)"
+                    )
+                    min_gap = gr.Number(
+                        20, precision=0, minimum=0, label="Pairs: frames apart, more than"
+                    )
+                    min_covisible = gr.Number(
+                        300, precision=0, minimum=1, label="Pairs: co-visible tracks"
+                    )
+                    min_motion = gr.Number(30, minimum=0, label="Pairs: mean motion (px)")
+                    tracks_button = gr.Button(
+                        "Build tracks", variant="primary", elem_id="tracks_run"
+                    )
+                with gr.Column(scale=3):
+                    tracks_summary = gr.Markdown(elem_id="tracks_summary")
+                    tracks_viewer = gr.HTML(elem_id="tracks_viewer")
+                    with gr.Accordion("Statistics", open=False):
+                        tracks_stats = gr.JSON(label="stats.json")
+                    tracks_files = gr.File(
+                        label="Downloads",
+                        file_count="multiple",
+                        interactive=False,
+                        elem_id="tracks_files",
+                    )
+
         file0.change(on_preview, file0, preview0, api_visibility="private")
         file1.change(on_preview, file1, preview1, api_visibility="private")
         model.change(on_model, [model, method], method, api_visibility="private")
@@ -406,6 +516,23 @@ def build_demo(
             [outcome_state, export_folder],
             [export_file, export_folder],
             api_name="export",
+        )
+        tracks_button.click(
+            on_tracks,
+            [
+                tracks_file,
+                tracks_matcher,
+                interval,
+                next_frames,
+                merge_window,
+                max_frames,
+                min_gap,
+                min_covisible,
+                min_motion,
+                tracks_state,
+            ],
+            [tracks_summary, tracks_stats, tracks_files, tracks_viewer, tracks_state],
+            api_name="tracks",
         )
         view3d_button.click(
             on_view3d,

@@ -18,7 +18,7 @@ TEXTURE_MAX_EDGE = 320  # frustum images are downscaled to this for the browser
 
 
 class SceneViewer:
-    """A viser server showing one scene; ``stop`` ends it."""
+    """A viser server showing one scene; ``close`` ends it."""
 
     def __init__(
         self, scene: Scene, host: str = "127.0.0.1", port: int | None = None, max_error: float = 4.0
@@ -78,5 +78,5 @@ class SceneViewer:
         )
         self.summary.content = f"{len(shown.points)} of {len(self.scene.points)} points shown"
 
-    def stop(self) -> None:
+    def close(self) -> None:
         self.server.stop()

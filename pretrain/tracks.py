@@ -2,7 +2,8 @@
 Sequences"; supplement "Video sequences dataset").
 
 Stages, each a function with its own output so that a view can show it:
-  1. ``match_windows``  each frame with its next K frames (paper: 10)
+  1. ``match_windows``  each frame with its next K frames (paper: 10), each pair's matches
+                        checked against its own fundamental matrix
   2. ``merge_points``   per frame, all its matched points merged by non-maximum suppression
                         in a window (paper: 7x7; GIM-style ablation: 1 px), most confident kept
   3. ``link_tracks``    union-find over the matches between merged points, most confident
@@ -33,6 +34,7 @@ class TrackConfig:
     """Settings of the pipeline; the defaults are the paper's."""
 
     next_frames: int = 10  # K: each frame is matched with its next K kept frames
+    pair_ransac_threshold: float | None = 2.0  # drop raw matches off the pair's F (None: keep all)
     merge_window: int = 7  # NMS window side in pixels (1: GIM-style, merge within 1 px)
     min_track_length: int = 2  # shorter tracks are dropped
     refine: bool = True  # sub-pixel multi-view refinement
@@ -150,6 +152,19 @@ def match_windows(
         for b in range(a + 1, min(a + 1 + next_frames, len(frames)))
     ]
     return matcher.match_pairs(list(frames.images), pairs, progress)
+
+
+def verify_pairs(raw: dict[tuple[int, int], Matches], threshold: float | None):
+    """Each pair's matches that agree with a fundamental matrix fitted to them (MAGSAC++);
+    pairs too small to fit keep nothing. None keeps everything."""
+    if threshold is None:
+        return raw
+    estimator = EstimatorOptions("fundamental", "magsac", threshold)
+    verified = {}
+    for pair, matches in raw.items():
+        fit = estimator.fit(matches.kpts0, matches.kpts1, matches.confidence)
+        verified[pair] = matches.subset(fit.inliers) if fit.success else Matches.empty()
+    return verified
 
 
 def _observations(raw: dict[tuple[int, int], Matches], frame_count: int):
@@ -345,6 +360,7 @@ def build_tracks(
     timings = {}
     start = time.perf_counter()
     raw = match_windows(frames, matcher, config.next_frames, lambda f, t: report(0.8 * f, t))
+    raw = verify_pairs(raw, config.pair_ransac_threshold)
     timings["match"] = time.perf_counter() - start
     start = time.perf_counter()
     merged, links = merge_points(raw, len(frames), config.merge_window)

@@ -28,7 +28,7 @@ def synthetic_scene() -> Scene:
 def viewer():
     viewer = SceneViewer(synthetic_scene())
     yield viewer
-    viewer.stop()
+    viewer.close()
 
 
 def test_reprojection_filter_updates_the_points(viewer):

@@ -1,0 +1,97 @@
+"""The Tracks tab: API run on uploaded frames, and the embedded rerun viewer in Chromium."""
+
+import re
+import urllib.request
+import zipfile
+
+import pytest
+from gradio_client import Client, handle_file
+from test_app_browser import CHROMIUM, FLAGS, SCREENSHOTS
+from test_tracks import synthetic_video
+
+
+def zip_of(folder, target, step=1, limit=None):
+    frames = sorted(folder.glob("*.png"))[::step][:limit]
+    with zipfile.ZipFile(target, "w") as archive:
+        for path in frames:
+            archive.write(path, path.name)
+    return target
+
+
+def run_tracks(client, upload, **settings):
+    options = dict(
+        matcher="sift",
+        interval=1,
+        next_frames=3,
+        merge_window=7,
+        max_frames=0,
+        min_gap=2,
+        min_covisible=30,
+        min_motion=10,
+    )
+    options.update(settings)
+    return client.predict(handle_file(str(upload)), *options.values(), api_name="/tracks")
+
+
+def test_tracks_tab_builds_tracks_and_serves_the_recording(app_url, tmp_path):
+    synthetic_video(tmp_path)
+    summary, stats, files, frame = run_tracks(
+        Client(app_url, verbose=False), zip_of(tmp_path, tmp_path / "f.zip")
+    )
+    assert "tracks" in summary and stats["tracks"] > 100 and stats["selected_pairs"] >= 1
+    assert sorted(p.rsplit("/", 1)[-1] for p in files) == ["pairs.npz", "stats.json", "tracks.rrd"]
+    viewer = re.search(r'src="(http://127\.0\.0\.1:\d+/[^"]*)"', frame)[1]
+    with urllib.request.urlopen(viewer, timeout=10) as response:
+        assert response.status == 200
+
+
+def test_tracks_tab_explains_bad_input(app_url, tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("not a video")
+    with pytest.raises(Exception, match="not a readable video"):
+        run_tracks(Client(app_url, verbose=False), text)
+
+
+@pytest.mark.browser
+@pytest.mark.data
+def test_kitti_recording_in_the_embedded_viewer(app_url, data_dir, tmp_path):
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed")
+    from playwright.sync_api import sync_playwright
+
+    upload = zip_of(data_dir / "video/kitti_seq1/image_l", tmp_path / "kitti.zip", step=2, limit=12)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
+        page = browser.new_page(viewport={"width": 1500, "height": 1300})
+        # The rerun viewer page asks for web fonts and a version check: blocked, as offline.
+        page.route(
+            "**/*",
+            lambda r: (
+                r.continue_()
+                if r.request.url.startswith(
+                    ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")
+                )
+                else r.abort()
+            ),
+        )
+        page.goto(app_url, wait_until="load")
+        page.get_by_role("tab", name="Tracks").click()
+        page.locator("#tracks_file input[type=file]").set_input_files(str(upload))
+        page.locator("#tracks_file").get_by_text("kitti.zip").first.wait_for()
+        for label, value in (
+            ("Keep every N-th frame", "1"),
+            ("Match with the next K frames", "3"),
+            ("Pairs: frames apart, more than", "4"),
+            ("Pairs: co-visible tracks", "100"),
+        ):
+            field = page.get_by_label(label)
+            field.fill(value)
+        page.locator("#tracks_run").click()
+        page.locator("#tracks_viewer iframe").wait_for(timeout=240_000)
+        frame = page.frame_locator("#tracks_viewer iframe")
+        frame.locator("canvas").first.wait_for(timeout=60_000)
+        page.wait_for_timeout(15_000)  # the wasm viewer loads and draws the recording
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENSHOTS / "tracks_viewer.png"), full_page=True)
+        assert "tracks" in page.locator("#tracks_summary").inner_text()
+        browser.close()
