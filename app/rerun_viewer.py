@@ -8,10 +8,12 @@ harmlessly offline.
 
 from __future__ import annotations
 
+import atexit
+import ctypes
+import importlib.util
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 import urllib.parse
@@ -27,7 +29,7 @@ class RerunWebViewer:
     def __init__(self, recording: Path, host: str = "127.0.0.1", timeout: float = 30.0):
         self.config = tempfile.TemporaryDirectory(prefix="matchanything-rerun-")
         env = {**os.environ, "XDG_CONFIG_HOME": self.config.name}
-        command = [sys.executable, "-m", "rerun"]
+        command = [rerun_binary()]
         subprocess.run(
             [*command, "analytics", "disable"], env=env, capture_output=True, check=False
         )
@@ -48,8 +50,9 @@ class RerunWebViewer:
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            start_new_session=True,
+            preexec_fn=_die_with_parent,
         )
+        atexit.register(self.close)
         self._wait(timeout)
 
     @property
@@ -71,8 +74,27 @@ class RerunWebViewer:
         raise RuntimeError(f"the rerun viewer did not start within {timeout:.0f} s")
 
     def close(self) -> None:
-        """End the viewer and the binary it spawned (one process group)."""
+        """End the viewer (also at interpreter exit, and if this process dies)."""
         if self.process.poll() is None:
-            os.killpg(self.process.pid, signal.SIGTERM)
+            self.process.terminate()
             self.process.wait(timeout=10)
         self.config.cleanup()
+        atexit.unregister(self.close)
+
+
+def rerun_binary() -> str:
+    """The viewer binary shipped in the rerun-sdk wheel (not the Python wrapper, so that
+    one process is all there is to stop)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("rerun-sdk's viewer binary (rerun_cli) is not installed")
+    return os.path.join(next(iter(spec.submodule_search_locations)), "rerun")
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM when the parent dies (Linux prctl)."""
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from matchers.registry import create_matcher
 from pretrain.output import write_outputs
-from pretrain.tracks import TrackConfig, build_tracks
+from pretrain.tracks import TrackConfig, TrackResult, build_tracks
 from pretrain.video import read_frames
 
 
@@ -25,8 +25,9 @@ class TrackJob:
     max_frames: int | None = None
     rrd: bool = True
 
-    def run(self, progress=None) -> str:
-        """Build the tracks, write pairs.npz, stats.json and tracks.rrd; a summary line."""
+    def run(self, progress=None) -> tuple[TrackResult, str]:
+        """Build the tracks, write pairs.npz, stats.json and tracks.rrd; the result and a
+        summary line."""
         frames = read_frames(self.source, self.interval, self.max_frames)
         result = build_tracks(
             frames, create_matcher(self.matcher, **self.matcher_options), self.config, progress
@@ -37,22 +38,23 @@ class TrackJob:
 
             written.append(write_recording(result, self.out / "tracks.rrd"))
         stats = result.stats()
-        return (
+        summary = (
             f"{self.source.name}: {stats['frames']} frames, {stats['tracks']} tracks "
             f"(mean length {stats['mean_track_length']:.2f}), {stats['selected_pairs']} pairs "
             f"-> {', '.join(str(p) for p in written)}"
         )
+        return result, summary
 
 
 def _run(job: TrackJob) -> str:
-    return job.run()
+    return job.run()[1]
 
 
 def run_jobs(jobs: list[TrackJob], workers: int = 1):
     """Summaries of the jobs as they finish (sequences are independent)."""
     if workers <= 1 or len(jobs) == 1:
         for job in jobs:
-            yield job.run()
+            yield job.run()[1]
         return
     with mp.get_context("spawn").Pool(workers) as pool:
         yield from pool.imap_unordered(_run, jobs)

@@ -17,8 +17,14 @@ import gradio as gr
 
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
-from matchers.reconstruction import DEFAULT_FOV_DEG, two_view_scene
+from matchers.reconstruction import (
+    DEFAULT_FOV_DEG,
+    intrinsics_from_fov,
+    sequence_scene,
+    two_view_scene,
+)
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+from matchers.types import Matches
 from matchers.weights import WeightsError
 from pretrain.tracks import TrackConfig
 
@@ -94,11 +100,14 @@ class TracksSession:
 
     def __init__(self, folder: Path):
         self.folder = folder
+        self.result = None
         self.viewer: RerunWebViewer | None = None
+        self.scene_viewer: SceneViewer | None = None
 
     def close(self) -> None:
-        if self.viewer is not None:
-            self.viewer.close()
+        for viewer in (self.viewer, self.scene_viewer):
+            if viewer is not None:
+                viewer.close()
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
@@ -262,7 +271,7 @@ def build_demo(
             max_frames=int(max_frames) or None,
         )
         progress(0.0, desc="Reading frames")
-        summary = job.run(lambda fraction, text: progress(fraction, desc=text))
+        session.result, summary = job.run(lambda fraction, text: progress(fraction, desc=text))
         progress(0.97, desc="Starting the rerun viewer")
         session.viewer = RerunWebViewer(session.folder / "tracks.rrd", host=host)
         stats = json.loads((session.folder / "stats.json").read_text())
@@ -272,6 +281,25 @@ def build_demo(
             f'title="rerun viewer"></iframe>'
         )
         return summary.split(" -> ")[0], stats, files, frame, session
+
+    @user_errors
+    def on_tracks_3d(session, fov_deg):
+        if session is None or session.result is None:
+            raise gr.Error("Build tracks first; the 3D view chains their frame-to-frame poses.")
+        result = session.result
+        frames = result.frames
+        K = intrinsics_from_fov(frames.images[0].shape[1], frames.images[0].shape[0], fov_deg)
+        consecutive = [result.raw.get((i, i + 1), Matches.empty()) for i in range(len(frames) - 1)]
+        scene = sequence_scene(list(frames.images), list(frames.names), consecutive, K)
+        if session.scene_viewer is not None:
+            session.scene_viewer.close()
+        session.scene_viewer = SceneViewer(scene, host=host)
+        port = session.scene_viewer.port
+        return (
+            f"**[Open the 3D view](http://{'127.0.0.1' if host == '0.0.0.0' else host}:{port}/)**"
+            f" — camera path from chained poses (unit steps), {len(scene.points)} points; "
+            f"viser on port {port} of {'this machine' if host == '127.0.0.1' else host}."
+        )
 
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
@@ -454,6 +482,16 @@ def build_demo(
                     tracks_viewer = gr.HTML(elem_id="tracks_viewer")
                     with gr.Accordion("Statistics", open=False):
                         tracks_stats = gr.JSON(label="stats.json")
+                    with gr.Row():
+                        tracks_fov = gr.Slider(
+                            20,
+                            120,
+                            value=DEFAULT_FOV_DEG,
+                            step=1,
+                            label="Field of view (deg, horizontal)",
+                        )
+                        tracks_3d_button = gr.Button("Open 3D view", elem_id="tracks_3d")
+                    tracks_3d_link = gr.Markdown(elem_id="tracks_3d_link")
                     tracks_files = gr.File(
                         label="Downloads",
                         file_count="multiple",
@@ -533,6 +571,9 @@ def build_demo(
             ],
             [tracks_summary, tracks_stats, tracks_files, tracks_viewer, tracks_state],
             api_name="tracks",
+        )
+        tracks_3d_button.click(
+            on_tracks_3d, [tracks_state, tracks_fov], tracks_3d_link, api_name="tracks_view3d"
         )
         view3d_button.click(
             on_view3d,

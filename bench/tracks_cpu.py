@@ -22,7 +22,14 @@ from app.scene_inputs import kitti_intrinsics, kitti_poses
 from matchers.registry import DEFAULT_MATCHER, create_matcher
 from pretrain.accuracy import epipolar_errors
 from pretrain.refine import refine_tracks
-from pretrain.tracks import TrackConfig, link_tracks, match_windows, merge_points, select_pairs
+from pretrain.tracks import (
+    TrackConfig,
+    link_tracks,
+    match_windows,
+    merge_points,
+    select_pairs,
+    verify_pairs,
+)
 from pretrain.video import read_frames
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "data" / "video" / "kitti_seq1"
@@ -44,6 +51,7 @@ def main() -> None:
     config = TrackConfig(next_frames=args.next_frames, min_frame_gap=10, min_covisible=100)
     start = time.perf_counter()
     raw = match_windows(frames, create_matcher(DEFAULT_MATCHER), config.next_frames)
+    raw = verify_pairs(raw, config.pair_ransac_threshold)
     match_seconds = time.perf_counter() - start
     print(
         f"kitti_seq1: {len(frames)} frames (every {args.interval}th), {frames.images[0].shape[1]}x"

@@ -35,13 +35,17 @@ def run_tracks(client, upload, **settings):
 
 def test_tracks_tab_builds_tracks_and_serves_the_recording(app_url, tmp_path):
     synthetic_video(tmp_path)
-    summary, stats, files, frame = run_tracks(
-        Client(app_url, verbose=False), zip_of(tmp_path, tmp_path / "f.zip")
-    )
+    client = Client(app_url, verbose=False)
+    summary, stats, files, frame = run_tracks(client, zip_of(tmp_path, tmp_path / "f.zip"))
     assert "tracks" in summary and stats["tracks"] > 100 and stats["selected_pairs"] >= 1
     assert sorted(p.rsplit("/", 1)[-1] for p in files) == ["pairs.npz", "stats.json", "tracks.rrd"]
     viewer = re.search(r'src="(http://127\.0\.0\.1:\d+/[^"]*)"', frame)[1]
     with urllib.request.urlopen(viewer, timeout=10) as response:
+        assert response.status == 200
+    link = client.predict(60, api_name="/tracks_view3d")
+    port = int(re.search(r"127\.0\.0\.1:(\d+)/", link)[1])
+    assert "camera path" in link
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
         assert response.status == 200
 
 

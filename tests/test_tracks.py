@@ -137,7 +137,7 @@ def test_pipeline_outputs_and_recording(tmp_path):
     synthetic_video(tmp_path)
     config = TrackConfig(next_frames=3, min_frame_gap=2, min_covisible=30, min_motion=10)
     job = TrackJob(tmp_path, tmp_path / "out", "sift", {"max_keypoints": 1000}, config, interval=1)
-    summary = job.run()
+    _, summary = job.run()
     assert "tracks" in summary
     stats = json.loads((tmp_path / "out/stats.json").read_text())
     assert stats["tracks"] > 100 and stats["selected_pairs"] >= 1
