@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     view3d.add_argument("--intrinsics1", type=_intrinsics, metavar="FX,FY,CX,CY")
     view3d.add_argument("--calib", type=Path, help="KITTI calib.txt (P0 gives the intrinsics)")
     view3d.add_argument("--poses", type=Path, help="KITTI poses.txt (camera-to-world per frame)")
-    view3d.add_argument("--step", type=int, default=1, help="frame step in a sequence")
+    view3d.add_argument("--step", type=int, default=1, help="keep every N-th frame of a sequence")
     view3d.add_argument("--max-frames", type=int, default=20, help="frames used from a sequence")
     view3d.add_argument(
         "--threshold", type=float, default=1.0, help="epipolar inlier threshold (px)"
@@ -326,27 +326,29 @@ def run_list(args) -> int:
 
 
 def run_view3d(args) -> int:
-    from matchers.reconstruction import sequence_scene, two_view_scene
+    from matchers.reconstruction import two_view_scene
     from matchers.scene_export import write_glb, write_ply
 
-    from .scene_inputs import frames_in, intrinsics_for, kitti_intrinsics, kitti_poses
+    from .scene_inputs import (
+        frames_in,
+        intrinsics_for,
+        kitti_intrinsics,
+        kitti_poses,
+        sequence_scene,
+    )
 
     matcher = create_matcher(args.matcher)
     if len(args.inputs) == 1 and args.inputs[0].is_dir():
-        paths = frames_in(args.inputs[0])[:: args.step][: args.max_frames]
-        images = [load_image(p) for p in paths]
-        K = kitti_intrinsics(args.calib) if args.calib else intrinsics_for(images[0], args.fov)
-        poses = None
-        if args.poses:
-            indices = [int(p.stem) for p in paths]
-            poses = [kitti_poses(args.poses)[i] for i in indices]
-        pairs = []
-        for i in range(len(images) - 1):
-            print(f"matching frames {paths[i].name} and {paths[i + 1].name}", flush=True)
-            pairs.append(matcher.match(images[i].rgb, images[i + 1].rgb))
-        scene = sequence_scene(
-            [im.rgb for im in images], [p.name for p in paths], pairs, K, poses, args.threshold
-        )
+        from pretrain.tracks import TrackConfig, build_tracks
+        from pretrain.video import read_frames
+
+        frames = read_frames(args.inputs[0], args.step, args.max_frames)
+        print(f"tracking {len(frames)} frames ...", flush=True)
+        result = build_tracks(frames, matcher, TrackConfig(next_frames=3))
+        first = load_image(frames_in(args.inputs[0])[0])
+        K = kitti_intrinsics(args.calib) if args.calib else intrinsics_for(first, args.fov)
+        poses = [kitti_poses(args.poses)[i] for i in frames.indices] if args.poses else None
+        scene = sequence_scene(result, K, poses)
     elif len(args.inputs) == 2:
         image0, image1 = (load_image(p) for p in args.inputs)
         K0 = args.intrinsics0 if args.intrinsics0 is not None else intrinsics_for(image0, args.fov)

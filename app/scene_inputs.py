@@ -1,4 +1,5 @@
-"""Inputs of the 3D view: frames of a sequence, intrinsics, KITTI calibration and poses."""
+"""Inputs of the 3D view: frames, intrinsics, KITTI calibration and poses, and the scene of
+a tracked sequence."""
 
 from __future__ import annotations
 
@@ -9,10 +10,16 @@ import numpy as np
 from matchers.imageio import LoadedImage
 from matchers.reconstruction import (
     DEFAULT_FOV_DEG,
+    Camera,
+    Scene,
+    chained_poses,
     intrinsics_from_focal_35mm,
     intrinsics_from_fov,
+    track_scene,
     world_to_camera,
 )
+from matchers.types import Matches
+from pretrain.tracks import TrackResult
 
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -44,3 +51,19 @@ def kitti_intrinsics(calib: Path) -> np.ndarray:
 def kitti_poses(poses: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """World-to-camera (R, t) per frame from KITTI's poses.txt (camera-to-world rows)."""
     return [world_to_camera(row.reshape(3, 4)) for row in np.loadtxt(poses).reshape(-1, 12)]
+
+
+def sequence_scene(result: TrackResult, K: np.ndarray, poses: list | None = None) -> Scene:
+    """Cameras of a tracked sequence and its tracks triangulated from all their views; with
+    ``poses`` (world-to-camera per kept frame) in their frame, else with poses chained
+    from consecutive frames' matches (unit steps)."""
+    images = list(result.frames.images)
+    if poses is None:
+        consecutive = [result.raw.get((i, i + 1), Matches.empty()) for i in range(len(images) - 1)]
+        poses = chained_poses(images, consecutive, K)
+    cameras = tuple(
+        Camera(np.asarray(K, float), R, t, image, name)
+        for (R, t), image, name in zip(poses, images, result.frames.names, strict=True)
+    )
+    tracks = result.tracks
+    return track_scene(cameras, tracks.track_ids, tracks.frames, tracks.points)

@@ -17,14 +17,8 @@ import gradio as gr
 
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
-from matchers.reconstruction import (
-    DEFAULT_FOV_DEG,
-    intrinsics_from_fov,
-    sequence_scene,
-    two_view_scene,
-)
+from matchers.reconstruction import DEFAULT_FOV_DEG, intrinsics_from_fov, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
-from matchers.types import Matches
 from matchers.weights import WeightsError
 from pretrain.tracks import TrackConfig
 
@@ -32,7 +26,7 @@ from . import views
 from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
 from .rerun_viewer import RerunWebViewer
-from .scene_inputs import intrinsics_for
+from .scene_inputs import intrinsics_for, sequence_scene
 from .tracks_job import TrackJob
 from .view3d import SceneViewer
 
@@ -286,18 +280,16 @@ def build_demo(
     def on_tracks_3d(session, fov_deg):
         if session is None or session.result is None:
             raise gr.Error("Build tracks first; the 3D view chains their frame-to-frame poses.")
-        result = session.result
-        frames = result.frames
-        K = intrinsics_from_fov(frames.images[0].shape[1], frames.images[0].shape[0], fov_deg)
-        consecutive = [result.raw.get((i, i + 1), Matches.empty()) for i in range(len(frames) - 1)]
-        scene = sequence_scene(list(frames.images), list(frames.names), consecutive, K)
+        height, width = session.result.frames.images[0].shape[:2]
+        scene = sequence_scene(session.result, intrinsics_from_fov(width, height, fov_deg))
         if session.scene_viewer is not None:
             session.scene_viewer.close()
         session.scene_viewer = SceneViewer(scene, host=host)
         port = session.scene_viewer.port
         return (
             f"**[Open the 3D view](http://{'127.0.0.1' if host == '0.0.0.0' else host}:{port}/)**"
-            f" — camera path from chained poses (unit steps), {len(scene.points)} points; "
+            f" — camera path from chained poses (unit steps), {len(scene.points)} triangulated "
+            f"tracks; "
             f"viser on port {port} of {'this machine' if host == '127.0.0.1' else host}."
         )
 

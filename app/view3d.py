@@ -53,7 +53,7 @@ class SceneViewer:
         )
         self.server.initial_camera.up = first.R.T @ np.array([0.0, -1.0, 0.0])
         finite = scene.errors[np.isfinite(scene.errors)]
-        largest = max(float(finite.max(initial=1.0)), 0.2)
+        largest = min(max(float(finite.max(initial=1.0)), 0.2), 20.0)  # a usable slider range
         self.point_size = self.server.gui.add_slider("Point size", 0.001, 0.03, 0.001, 0.004)
         self.max_error = self.server.gui.add_slider(
             "Max reprojection error (px)", 0.1, largest, 0.1, min(max_error, largest)

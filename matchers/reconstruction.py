@@ -190,42 +190,61 @@ def relative_from_world(R0, t0, R1, t1) -> tuple[np.ndarray, np.ndarray]:
     return R, t1 - R @ t0
 
 
-def sequence_scene(
-    images: list[np.ndarray],
-    names: list[str],
-    pair_matches: list[Matches],
-    K: np.ndarray,
-    poses: list[tuple[np.ndarray, np.ndarray]] | None = None,
-    threshold: float = 1.0,
-) -> Scene:
-    """Cameras along a sequence and the points triangulated between consecutive frames.
+def triangulate_views(projections: list[np.ndarray], pixels: np.ndarray) -> np.ndarray:
+    """(3,) point seen at pixels (V, 2) by V >= 2 cameras (3x4 each): linear least squares."""
+    rows = []
+    for P, (x, y) in zip(projections, pixels, strict=True):
+        rows += [x * P[2] - P[0], y * P[2] - P[1]]
+    _, _, vt = np.linalg.svd(np.asarray(rows))
+    homogeneous = vt[-1]
+    return homogeneous[:3] / homogeneous[3] if abs(homogeneous[3]) > 1e-12 else np.full(3, np.inf)
 
-    ``pair_matches[i]`` matches frame i to frame i + 1. With ``poses`` (world-to-camera,
-    metric) points are triangulated in that frame; without, the relative poses from
-    essential matrices are chained with unit-length steps (scale is unknown).
-    """
-    if poses is None:
-        chained = [(np.eye(3), np.zeros(3))]
-        for i, matches in enumerate(pair_matches):
-            result = two_view_scene(images[i], images[i + 1], matches, K, K, threshold)
-            R_rel, t_rel = (result.R, result.t) if result.success else (np.eye(3), np.zeros(3))
-            R_prev, t_prev = chained[-1]
-            chained.append((R_rel @ R_prev, R_rel @ t_prev + t_rel))
-        poses = chained
-    cameras = tuple(
-        Camera(np.asarray(K, float), R, t, image, name)
-        for (R, t), image, name in zip(poses, images, names, strict=True)
-    )
-    all_points, all_colors, all_errors = [], [], []
-    for i, matches in enumerate(pair_matches):
-        fit = EstimatorOptions("fundamental", "magsac", threshold).fit(matches.kpts0, matches.kpts1)
-        if not fit.success:
+
+def track_scene(
+    cameras: tuple[Camera, ...], track_ids: np.ndarray, frames: np.ndarray, pixels: np.ndarray
+) -> Scene:
+    # Cameras along a sequence (world-to-camera poses: metric ones, e.g. KITTI's, or
+    # ``chained_poses``) and the tracks seen by them.
+    """Every track (observations: ids, camera index, pixel) triangulated from all its
+    views; kept when in front of every camera and seen under ``MIN_PARALLAX_DEG`` by its
+    two most distant views; coloured from its first view."""
+    projections = [projection(c.K, c.R, c.t) for c in cameras]
+    points, colors, errors = [], [], []
+    order = np.argsort(track_ids, kind="stable")
+    ids, frames, pixels = track_ids[order], frames[order], pixels[order]
+    starts = np.flatnonzero(np.r_[True, np.diff(ids) != 0])
+    for start, end in zip(starts, np.r_[starts[1:], len(ids)], strict=True):
+        views, observed = frames[start:end], pixels[start:end]
+        if len(views) < 2:
             continue
-        x0, x1 = matches.kpts0[fit.inliers], matches.kpts1[fit.inliers]
-        points, errors, kept = _points_between(cameras[i], cameras[i + 1], x0, x1)
-        all_points.append(points)
-        all_colors.append(sample_colors(images[i], kept))
-        all_errors.append(errors)
-    if not all_points:
+        point = triangulate_views([projections[v] for v in views], observed)
+        if not np.isfinite(point).all():
+            continue
+        if any(depths(point[None], cameras[v].R, cameras[v].t)[0] <= 0 for v in views):
+            continue
+        first, last = cameras[views.min()], cameras[views.max()]
+        if parallax_deg(point[None], first.centre, last.centre)[0] < MIN_PARALLAX_DEG:
+            continue
+        worst = max(
+            reprojection_errors(point[None], projections[v], xy[None])[0]
+            for v, xy in zip(views, observed, strict=True)
+        )
+        points.append(point)
+        colors.append(sample_colors(cameras[views[0]].image, observed[:1])[0])
+        errors.append(worst)
+    if not points:
         return Scene(cameras, np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros(0))
-    return Scene(cameras, np.vstack(all_points), np.vstack(all_colors), np.concatenate(all_errors))
+    return Scene(cameras, np.array(points), np.array(colors, np.uint8), np.array(errors))
+
+
+def chained_poses(images, pair_matches: list[Matches], K: np.ndarray, threshold: float = 1.0):
+    """World-to-camera poses of a sequence from the essential matrices of consecutive
+    frames, chained with unit-length steps (the scale of a monocular sequence is unknown);
+    a step that fails keeps the previous pose."""
+    poses = [(np.eye(3), np.zeros(3))]
+    for i, matches in enumerate(pair_matches):
+        result = two_view_scene(images[i], images[i + 1], matches, K, K, threshold)
+        R_rel, t_rel = (result.R, result.t) if result.success else (np.eye(3), np.zeros(3))
+        R_prev, t_prev = poses[-1]
+        poses.append((R_rel @ R_prev, R_rel @ t_prev + t_rel))
+    return poses

@@ -17,7 +17,7 @@ from matchers.reconstruction import (
     projection,
     relative_from_world,
     reprojection_errors,
-    sequence_scene,
+    track_scene,
     triangulate,
     two_view_scene,
     world_to_camera,
@@ -104,17 +104,27 @@ def test_two_view_scene_reports_failure():
     assert not result.success and "needs at least" in result.reason
 
 
-def test_sequence_with_known_poses_triangulates_in_world_frame():
+def test_tracks_with_known_poses_triangulate_in_world_frame():
     points = world(200)
-    poses = [(np.eye(3), np.array([-0.5 * i, 0.0, 0.0])) for i in range(4)]
-    pixels = [project(points, R, t) for R, t in poses]
-    matches = [Matches(pixels[i], pixels[i + 1], np.ones(len(points))) for i in range(3)]
-    images = [np.zeros((480, 640, 3), np.uint8)] * 4
-    scene = sequence_scene(images, ["a", "b", "c", "d"], matches, K, poses)
-    assert len(scene.cameras) == 4 and len(scene.points) > 300
+    poses = [(rotation_y(2.0 * i), np.array([-0.5 * i, 0.0, 0.0])) for i in range(4)]
+    image = np.zeros((480, 640, 3), np.uint8)
+    cameras = tuple(Camera(K, R, t, image, f"c{i}") for i, (R, t) in enumerate(poses))
+    # Track k is seen by cameras k % 2 .. 3 (2 to 4 views), with a little noise.
+    ids, frames, pixels = [], [], []
+    for k, point in enumerate(points):
+        for view in range(k % 2, 4):
+            ids.append(k)
+            frames.append(view)
+            pixels.append(project(point[None], *poses[view])[0] + RNG.normal(0, 0.1, 2))
+    scene = track_scene(cameras, np.array(ids), np.array(frames), np.array(pixels))
+    assert len(scene.points) > 190 and len(scene.cameras) == 4
     nearest = np.min(np.linalg.norm(scene.points[:, None] - points[None], axis=2), axis=1)
-    assert np.median(nearest) < 1e-3
-    np.testing.assert_allclose(scene.cameras[2].centre, [1.0, 0, 0], atol=1e-9)
+    assert np.median(nearest) < 0.02 and np.median(scene.errors) < 0.5
+    behind = track_scene(
+        cameras, np.array([0, 0]), np.array([0, 1]), np.array([[320.0, 240.0], [900.0, 240.0]])
+    )
+    assert len(behind.points) == 0
+    np.testing.assert_allclose(cameras[2].centre, -rotation_y(4.0).T @ [-1.0, 0, 0], atol=1e-9)
 
 
 def small_scene():
