@@ -83,6 +83,20 @@ def matcher_label(info) -> str:
     return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
 
 
+def fov_slider(label: str) -> gr.Slider:
+    return gr.Slider(20, 120, value=DEFAULT_FOV_DEG, step=1, label=label)
+
+
+def viewer_link(host: str, port: int, detail: str) -> str:
+    """Markdown link to a viewer this app started, saying which machine serves it."""
+    where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"
+    shown = "127.0.0.1" if host == "0.0.0.0" else host
+    return (
+        f"**[Open the 3D view](http://{shown}:{port}/)** — {detail}; "
+        f"viser on port {port} of {where}."
+    )
+
+
 def close_resource(resource) -> None:
     """State clean-up of a session's 3D viewer or tracks session."""
     if resource is not None:
@@ -222,13 +236,8 @@ def build_demo(
             raise gr.Error(f"No 3D interpretation: {result.reason}")
         close_resource(previous)
         viewer = SceneViewer(result.scene, host=host)
-        where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"
-        link = (
-            f"**[Open the 3D view](http://{'127.0.0.1' if host == '0.0.0.0' else host}:"
-            f"{viewer.port}/)** — served by viser on port {viewer.port} of {where}; "
-            f"{len(result.scene.points)} points, {result.num_inliers} pose inliers."
-        )
-        return link, viewer
+        detail = f"{len(result.scene.points)} points, {result.num_inliers} pose inliers"
+        return viewer_link(host, viewer.port, detail), viewer
 
     @user_errors
     def on_tracks(
@@ -285,13 +294,10 @@ def build_demo(
         if session.scene_viewer is not None:
             session.scene_viewer.close()
         session.scene_viewer = SceneViewer(scene, host=host)
-        port = session.scene_viewer.port
-        return (
-            f"**[Open the 3D view](http://{'127.0.0.1' if host == '0.0.0.0' else host}:{port}/)**"
-            f" — camera path from chained poses (unit steps), {len(scene.points)} triangulated "
-            f"tracks; "
-            f"viser on port {port} of {'this machine' if host == '127.0.0.1' else host}."
+        detail = (
+            f"camera path from chained poses (unit steps), {len(scene.points)} triangulated tracks"
         )
+        return viewer_link(host, session.scene_viewer.port, detail)
 
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
@@ -425,13 +431,7 @@ def build_demo(
                     with gr.Accordion(
                         "3D view (relative pose and triangulated inliers)", open=False
                     ):
-                        fov = gr.Slider(
-                            20,
-                            120,
-                            value=DEFAULT_FOV_DEG,
-                            step=1,
-                            label="Field of view (deg, horizontal) if no EXIF focal length",
-                        )
+                        fov = fov_slider("Field of view (deg, horizontal) if no EXIF focal length")
                         view3d_button = gr.Button("Open 3D view", elem_id="view3d")
                         view3d_link = gr.Markdown(elem_id="view3d_link")
 
@@ -475,13 +475,7 @@ def build_demo(
                     with gr.Accordion("Statistics", open=False):
                         tracks_stats = gr.JSON(label="stats.json")
                     with gr.Row():
-                        tracks_fov = gr.Slider(
-                            20,
-                            120,
-                            value=DEFAULT_FOV_DEG,
-                            step=1,
-                            label="Field of view (deg, horizontal)",
-                        )
+                        tracks_fov = fov_slider("Field of view (deg, horizontal)")
                         tracks_3d_button = gr.Button("Open 3D view", elem_id="tracks_3d")
                     tracks_3d_link = gr.Markdown(elem_id="tracks_3d_link")
                     tracks_files = gr.File(

@@ -163,18 +163,9 @@ def estimate_geometry(
 
 
 def _fit(kpts0, kpts1, model, flag, threshold, confidence, max_iters, K0, K1):
-    if model == "similarity":
-        matrix, mask = cv2.estimateAffinePartial2D(
-            kpts0,
-            kpts1,
-            method=flag,
-            ransacReprojThreshold=threshold,
-            maxIters=max_iters,
-            confidence=confidence,
-        )
-        return (None if matrix is None else as_3x3(matrix)), mask
-    if model == "affine":
-        matrix, mask = cv2.estimateAffine2D(
+    if model in ("similarity", "affine"):
+        estimator = cv2.estimateAffinePartial2D if model == "similarity" else cv2.estimateAffine2D
+        matrix, mask = estimator(
             kpts0,
             kpts1,
             method=flag,
