@@ -216,6 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
     tracks.add_argument("--min-motion", type=float, default=30.0, help="P: mean motion in pixels")
     tracks.add_argument("--workers", type=int, default=1, help="sequences processed in parallel")
     tracks.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
+    tracks.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help='run the sequences on Ray: "local" starts one here, "auto" joins the '
+        "cluster of this machine (paths must be shared)",
+    )
 
     convert = commands.add_parser(
         "convert-checkpoint", help="rewrite a checkpoint as safetensors (tensors only)"
@@ -410,7 +416,7 @@ def run_tracks(args) -> int:
         )
         for path in args.inputs
     ]
-    for summary in run_jobs(jobs, args.workers):
+    for summary in run_jobs(jobs, args.workers, args.ray):
         print(summary)
     return 0
 

@@ -1,4 +1,5 @@
-"""One tracks job per sequence, run here or in a pool of worker processes."""
+"""One tracks job per sequence, run here, in a pool of worker processes, or on a Ray
+cluster (the same job code; inputs and outputs must be on storage every node sees)."""
 
 from __future__ import annotations
 
@@ -50,11 +51,43 @@ def _run(job: TrackJob) -> str:
     return job.run()[1]
 
 
-def run_jobs(jobs: list[TrackJob], workers: int = 1):
-    """Summaries of the jobs as they finish (sequences are independent)."""
+def run_jobs(jobs: list[TrackJob], workers: int = 1, ray_address: str | None = None):
+    """Summaries of the jobs as they finish (sequences are independent).
+
+    ``ray_address``: "local" starts a Ray instance on this machine with ``workers`` CPUs;
+    any other value is passed to ``ray.init`` (e.g. "auto" for the cluster this machine
+    belongs to); None uses a local process pool of ``workers``.
+    """
+    if ray_address:
+        yield from _run_on_ray(jobs, workers, ray_address)
+        return
     if workers <= 1 or len(jobs) == 1:
         for job in jobs:
             yield job.run()[1]
         return
     with mp.get_context("spawn").Pool(workers) as pool:
         yield from pool.imap_unordered(_run, jobs)
+
+
+def _run_on_ray(jobs: list[TrackJob], workers: int, address: str):
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(
+            "Ray is not installed: pip install 'matchanything-studio[cluster]'"
+        ) from None
+    started = not ray.is_initialized()
+    if started:
+        if address == "local":
+            ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(_run)
+        pending = [remote.remote(job) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()

@@ -2,8 +2,9 @@
 Sequences"; supplement "Video sequences dataset").
 
 Stages, each a function with its own output so that a view can show it:
-  1. ``match_windows``  each frame with its next K frames (paper: 10), each pair's matches
-                        checked against its own fundamental matrix
+  1. ``match_windows``  each frame with its next K frames (paper: 10); dense matchers are
+                        sampled for confidence and coverage; each pair's matches are
+                        checked against their own fundamental matrix
   2. ``merge_points``   per frame, all its matched points merged by non-maximum suppression
                         in a window (paper: 7x7; GIM-style ablation: 1 px), most confident kept
   3. ``link_tracks``    union-find over the matches between merged points, most confident
@@ -35,6 +36,8 @@ class TrackConfig:
 
     next_frames: int = 10  # K: each frame is matched with its next K kept frames
     pair_ransac_threshold: float | None = 2.0  # drop raw matches off the pair's F (None: keep all)
+    dense_cell: int = 8  # dense matchers: one match per cell x cell block of image 0 ...
+    dense_min_certainty: float = 0.1  # ... its most certain pixel, when at least this certain
     merge_window: int = 7  # NMS window side in pixels (1: GIM-style, merge within 1 px)
     min_track_length: int = 2  # shorter tracks are dropped
     refine: bool = True  # sub-pixel multi-view refinement
@@ -152,6 +155,27 @@ def match_windows(
         for b in range(a + 1, min(a + 1 + next_frames, len(frames)))
     ]
     return matcher.match_pairs(list(frames.images), pairs, progress)
+
+
+def coverage_sample(matches: Matches, cell: int, min_certainty: float) -> Matches:
+    """Sparse matches from a dense warp: in every ``cell`` x ``cell`` block of image 0 the
+    most certain pixel, kept when its certainty reaches ``min_certainty``, and where the
+    warp sends it. Sparse matches pass through unchanged."""
+    if not matches.is_dense:
+        return matches
+    certainty = np.asarray(matches.certainty, np.float32)
+    height, width = certainty.shape
+    rows, cols = -(-height // cell), -(-width // cell)
+    padded = np.full((rows * cell, cols * cell), -1.0, np.float32)
+    padded[:height, :width] = certainty
+    blocks = padded.reshape(rows, cell, cols, cell).transpose(0, 2, 1, 3).reshape(rows, cols, -1)
+    best = blocks.argmax(axis=2)
+    y = (np.arange(rows)[:, None] * cell + best // cell).ravel()
+    x = (np.arange(cols)[None, :] * cell + best % cell).ravel()
+    score = blocks.max(axis=2).ravel()
+    keep = score >= min_certainty
+    y, x = y[keep], x[keep]
+    return Matches(np.stack([x, y], axis=1), matches.warp[y, x], score[keep])
 
 
 def verify_pairs(raw: dict[tuple[int, int], Matches], threshold: float | None):
@@ -360,6 +384,10 @@ def build_tracks(
     timings = {}
     start = time.perf_counter()
     raw = match_windows(frames, matcher, config.next_frames, lambda f, t: report(0.8 * f, t))
+    raw = {
+        pair: coverage_sample(m, config.dense_cell, config.dense_min_certainty)
+        for pair, m in raw.items()
+    }
     raw = verify_pairs(raw, config.pair_ransac_threshold)
     timings["match"] = time.perf_counter() - start
     start = time.perf_counter()

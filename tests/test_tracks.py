@@ -21,6 +21,7 @@ from pretrain.tracks import (
     TrackConfig,
     Tracks,
     build_tracks,
+    coverage_sample,
     link_tracks,
     merge_points,
     non_maximum_merge,
@@ -81,6 +82,24 @@ def test_refinement_recovers_a_known_subpixel_shift():
     assert np.median(error) < 0.15 and np.percentile(error, 90) < 0.4
     moved_views = np.abs(refined.offsets).sum(axis=1) > 0
     assert (moved_views.reshape(-1, 2).sum(axis=1) <= 1).all()  # one reference per track stays
+
+
+def test_dense_matches_are_sampled_for_confidence_and_coverage():
+    height, width = 20, 30
+    certainty = np.full((height, width), 0.05, np.float32)
+    certainty[3, 5], certainty[12, 17], certainty[19, 29] = 0.9, 0.6, 0.7  # one peak per cell
+    grid_x, grid_y = np.meshgrid(
+        np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)
+    )
+    warp = np.dstack([grid_x + 2.0, grid_y - 1.0])  # image 1 = image 0 shifted by (2, -1)
+    dense = Matches(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), warp=warp, certainty=certainty)
+    sampled = coverage_sample(dense, cell=8, min_certainty=0.1)
+    order = np.argsort(sampled.kpts0[:, 0])
+    np.testing.assert_array_equal(sampled.kpts0[order], [[5, 3], [17, 12], [29, 19]])
+    np.testing.assert_allclose(sampled.kpts1[order], [[7, 2], [19, 11], [31, 18]])
+    np.testing.assert_allclose(np.sort(sampled.confidence), [0.6, 0.7, 0.9])
+    sparse = Matches([[1.0, 2.0]], [[3.0, 4.0]], [0.5])
+    assert coverage_sample(sparse, 8, 0.1) is sparse
 
 
 def test_pair_selection_thresholds():
@@ -179,6 +198,21 @@ def test_workers_run_sequences_independently(tmp_path):
     summaries = sorted(run_jobs(jobs, workers=2))
     assert [s.split(":")[0] for s in summaries] == ["a", "b"]
     assert all((tmp_path / "out" / n / "pairs.npz").exists() for n in ("a", "b"))
+
+
+def test_a_local_ray_runs_the_same_jobs(tmp_path):
+    folders = [tmp_path / name for name in ("x", "y")]
+    for folder in folders:
+        folder.mkdir()
+        synthetic_video(folder, 4)
+    config = TrackConfig(next_frames=2, min_covisible=10, min_frame_gap=0, min_motion=1)
+    jobs = [
+        TrackJob(f, tmp_path / "ray" / f.name, "orb", {}, config, interval=1, rrd=False)
+        for f in folders
+    ]
+    summaries = sorted(run_jobs(jobs, workers=2, ray_address="local"))
+    assert [s.split(":")[0] for s in summaries] == ["x", "y"]
+    assert all((tmp_path / "ray" / n / "stats.json").exists() for n in ("x", "y"))
 
 
 @pytest.mark.data
