@@ -375,7 +375,7 @@ def build_tracks(
     progress: Callable[[float, str], None] | None = None,
 ) -> TrackResult:
     """The whole pipeline on one sequence."""
-    from .refine import refine_tracks
+    from .refine import refine_tracks  # refine.py imports this module's types
 
     def report(fraction: float, text: str) -> None:
         if progress:
