@@ -185,34 +185,27 @@ def test_pipeline_outputs_and_recording(tmp_path):
         assert expected in entities, expected
 
 
-def test_workers_run_sequences_independently(tmp_path):
-    folders = [tmp_path / name for name in ("a", "b")]
-    for folder in folders:
-        folder.mkdir()
-        synthetic_video(folder, 4)
+def two_sequence_jobs(tmp_path):
     config = TrackConfig(next_frames=2, min_covisible=10, min_frame_gap=0, min_motion=1)
-    jobs = [
-        TrackJob(f, tmp_path / "out" / f.name, "orb", {}, config, interval=1, rrd=False)
-        for f in folders
-    ]
-    summaries = sorted(run_jobs(jobs, workers=2))
+    jobs = []
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        synthetic_video(tmp_path / name, 4)
+        jobs.append(
+            TrackJob(
+                tmp_path / name, tmp_path / "out" / name, "orb", {}, config, interval=1, rrd=False
+            )
+        )
+    return jobs
+
+
+@pytest.mark.parametrize("ray_address", [None, "local"], ids=["process pool", "local Ray"])
+def test_sequences_run_independently_in_parallel(tmp_path, ray_address):
+    summaries = sorted(run_jobs(two_sequence_jobs(tmp_path), workers=2, ray_address=ray_address))
     assert [s.split(":")[0] for s in summaries] == ["a", "b"]
-    assert all((tmp_path / "out" / n / "pairs.npz").exists() for n in ("a", "b"))
-
-
-def test_a_local_ray_runs_the_same_jobs(tmp_path):
-    folders = [tmp_path / name for name in ("x", "y")]
-    for folder in folders:
-        folder.mkdir()
-        synthetic_video(folder, 4)
-    config = TrackConfig(next_frames=2, min_covisible=10, min_frame_gap=0, min_motion=1)
-    jobs = [
-        TrackJob(f, tmp_path / "ray" / f.name, "orb", {}, config, interval=1, rrd=False)
-        for f in folders
-    ]
-    summaries = sorted(run_jobs(jobs, workers=2, ray_address="local"))
-    assert [s.split(":")[0] for s in summaries] == ["x", "y"]
-    assert all((tmp_path / "ray" / n / "stats.json").exists() for n in ("x", "y"))
+    for name in ("a", "b"):
+        stats = json.loads((tmp_path / "out" / name / "stats.json").read_text())
+        assert stats["frames"] == 4 and (tmp_path / "out" / name / "pairs.npz").exists()
 
 
 @pytest.mark.data
