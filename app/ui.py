@@ -6,9 +6,7 @@ Each user's result lives in that browser session's ``gr.State``.
 
 from __future__ import annotations
 
-import functools
 import json
-import logging
 import shutil
 import tempfile
 from pathlib import Path
@@ -16,18 +14,16 @@ from pathlib import Path
 import gradio as gr
 
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
-from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, LoadedImage, load_image
-from matchers.reconstruction import DEFAULT_FOV_DEG, intrinsics_from_fov, two_view_scene
+from matchers.imageio import DEFAULT_MAX_PIXELS, LoadedImage, load_image
+from matchers.reconstruction import two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
-from matchers.weights import WeightsError
-from pretrain.tracks import TrackConfig
 
 from . import views
 from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
-from .rerun_viewer import RerunWebViewer
-from .scene_inputs import intrinsics_for, sequence_scene
-from .tracks_job import TrackJob
+from .scene_inputs import intrinsics_for
+from .tracks_tab import add_tracks_tab
+from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
 from .view3d import SceneViewer
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
@@ -39,32 +35,6 @@ FUSION_MODES = [
     ("False colour", "false_colour"),
     ("Edges", "edges"),
 ]
-log = logging.getLogger(__name__)
-
-
-def user_errors(handler):
-    """Turn every failure into a readable message in the UI; the server keeps serving."""
-
-    @functools.wraps(handler)
-    def wrapper(*args, **kwargs):
-        try:
-            return handler(*args, **kwargs)
-        except gr.Error:
-            raise
-        except (ImageLoadError, WeightsError, ValueError) as error:
-            raise gr.Error(str(error)) from error
-        except MemoryError as error:
-            raise gr.Error(
-                "Out of memory: lower the matching resolution or use smaller images."
-            ) from error
-        except Exception as error:  # noqa: BLE001 - any bug must still leave a message, not a dead UI
-            log.exception("handler %s failed", handler.__name__)
-            raise gr.Error(
-                f"Unexpected error ({type(error).__name__}: {error}); "
-                "details are in the server log."
-            ) from error
-
-    return wrapper
 
 
 def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
@@ -76,47 +46,6 @@ def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
         (p["label"], str(folder / p["image0"]), str(folder / p["image1"]))
         for p in json.loads(manifest.read_text())
     ]
-
-
-def matcher_label(info) -> str:
-    missing = info.needs_weights and info.missing_weights()
-    return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
-
-
-def fov_slider(label: str) -> gr.Slider:
-    return gr.Slider(20, 120, value=DEFAULT_FOV_DEG, step=1, label=label)
-
-
-def viewer_link(host: str, port: int, detail: str) -> str:
-    """Markdown link to a viewer this app started, saying which machine serves it."""
-    where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"
-    shown = "127.0.0.1" if host == "0.0.0.0" else host
-    return (
-        f"**[Open the 3D view](http://{shown}:{port}/)** — {detail}; "
-        f"viser on port {port} of {where}."
-    )
-
-
-def close_resource(resource) -> None:
-    """State clean-up of a session's 3D viewer or tracks session."""
-    if resource is not None:
-        resource.close()
-
-
-class TracksSession:
-    """One user's tracks run: its output folder and the rerun viewer showing it."""
-
-    def __init__(self, folder: Path):
-        self.folder = folder
-        self.result = None
-        self.viewer: RerunWebViewer | None = None
-        self.scene_viewer: SceneViewer | None = None
-
-    def close(self) -> None:
-        for viewer in (self.viewer, self.scene_viewer):
-            if viewer is not None:
-                viewer.close()
-        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def _remove_folder(folder: str | None) -> None:
@@ -239,66 +168,6 @@ def build_demo(
         detail = f"{len(result.scene.points)} points, {result.num_inliers} pose inliers"
         return viewer_link(host, viewer.port, detail), viewer
 
-    @user_errors
-    def on_tracks(
-        path,
-        matcher_name,
-        interval,
-        next_frames,
-        merge_window,
-        max_frames,
-        min_gap,
-        min_covisible,
-        min_motion,
-        previous,
-        progress=gr.Progress(),
-    ):
-        if not path:
-            raise gr.Error("Upload a video or a zip of frames first.")
-        if previous is not None:
-            previous.close()
-        session = TracksSession(Path(tempfile.mkdtemp(dir=scratch.name)))
-        config = TrackConfig(
-            next_frames=int(next_frames),
-            merge_window=int(merge_window),
-            min_frame_gap=int(min_gap),
-            min_covisible=int(min_covisible),
-            min_motion=float(min_motion),
-        )
-        job = TrackJob(
-            Path(path),
-            session.folder,
-            matcher_name,
-            config=config,
-            interval=int(interval),
-            max_frames=int(max_frames) or None,
-        )
-        progress(0.0, desc="Reading frames")
-        session.result, summary = job.run(lambda fraction, text: progress(fraction, desc=text))
-        progress(0.97, desc="Starting the rerun viewer")
-        session.viewer = RerunWebViewer(session.folder / "tracks.rrd", host=host)
-        stats = json.loads((session.folder / "stats.json").read_text())
-        files = [str(session.folder / name) for name in ("tracks.rrd", "pairs.npz", "stats.json")]
-        frame = (
-            f'<iframe src="{session.viewer.url}" style="width:100%;height:720px;border:0" '
-            f'title="rerun viewer"></iframe>'
-        )
-        return summary.split(" -> ")[0], stats, files, frame, session
-
-    @user_errors
-    def on_tracks_3d(session, fov_deg):
-        if session is None or session.result is None:
-            raise gr.Error("Build tracks first; the 3D view chains their frame-to-frame poses.")
-        height, width = session.result.frames.images[0].shape[:2]
-        scene = sequence_scene(session.result, intrinsics_from_fov(width, height, fov_deg))
-        if session.scene_viewer is not None:
-            session.scene_viewer.close()
-        session.scene_viewer = SceneViewer(scene, host=host)
-        detail = (
-            f"camera path from chained poses (unit steps), {len(scene.points)} triangulated tracks"
-        )
-        return viewer_link(host, session.scene_viewer.port, detail)
-
     def on_model(model, method):
         choices = list(SUPPORTED_METHODS[model])
         return gr.Dropdown(choices=choices, value=method if method in choices else "ransac")
@@ -311,7 +180,6 @@ def build_demo(
         # when the session ends or after an hour, and all of it when the app stops.
         export_folder = gr.State(None, time_to_live=3600, delete_callback=_remove_folder)
         viewer_state = gr.State(None, time_to_live=3600, delete_callback=close_resource)
-        tracks_state = gr.State(None, time_to_live=3600, delete_callback=close_resource)
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         with gr.Tab("Match"):
             with gr.Row():
@@ -435,55 +303,7 @@ def build_demo(
                         view3d_button = gr.Button("Open 3D view", elem_id="view3d")
                         view3d_link = gr.Markdown(elem_id="view3d_link")
 
-        with gr.Tab("Tracks"):
-            gr.Markdown(
-                "Video pseudo ground truth: every frame is matched with its next frames, the "
-                "matches are merged into tracks, refined, and distant pairs are selected and "
-                "verified. Each stage is recorded for the rerun viewer below."
-            )
-            with gr.Row():
-                with gr.Column(scale=1):
-                    tracks_file = gr.File(label="Video, or zip of frames", elem_id="tracks_file")
-                    tracks_matcher = gr.Dropdown(
-                        [(matcher_label(info), name) for name, info in REGISTRY.items()],
-                        value=DEFAULT_MATCHER,
-                        label="Matcher",
-                    )
-                    interval = gr.Number(4, precision=0, minimum=1, label="Keep every N-th frame")
-                    next_frames = gr.Number(
-                        10, precision=0, minimum=1, label="Match with the next K frames"
-                    )
-                    merge_window = gr.Radio(
-                        [("7x7 NMS (paper)", 7), ("within 1 px (GIM)", 1)], value=7, label="Merge"
-                    )
-                    max_frames = gr.Number(
-                        40, precision=0, minimum=0, label="Frames at most (0 = all)"
-                    )
-                    min_gap = gr.Number(
-                        20, precision=0, minimum=0, label="Pairs: frames apart, more than"
-                    )
-                    min_covisible = gr.Number(
-                        300, precision=0, minimum=1, label="Pairs: co-visible tracks"
-                    )
-                    min_motion = gr.Number(30, minimum=0, label="Pairs: mean motion (px)")
-                    tracks_button = gr.Button(
-                        "Build tracks", variant="primary", elem_id="tracks_run"
-                    )
-                with gr.Column(scale=3):
-                    tracks_summary = gr.Markdown(elem_id="tracks_summary")
-                    tracks_viewer = gr.HTML(elem_id="tracks_viewer")
-                    with gr.Accordion("Statistics", open=False):
-                        tracks_stats = gr.JSON(label="stats.json")
-                    with gr.Row():
-                        tracks_fov = fov_slider("Field of view (deg, horizontal)")
-                        tracks_3d_button = gr.Button("Open 3D view", elem_id="tracks_3d")
-                    tracks_3d_link = gr.Markdown(elem_id="tracks_3d_link")
-                    tracks_files = gr.File(
-                        label="Downloads",
-                        file_count="multiple",
-                        interactive=False,
-                        elem_id="tracks_files",
-                    )
+        add_tracks_tab(scratch.name, host)
 
         file0.change(on_preview, file0, preview0, api_visibility="private")
         file1.change(on_preview, file1, preview1, api_visibility="private")
@@ -540,26 +360,6 @@ def build_demo(
             [outcome_state, export_folder],
             [export_file, export_folder],
             api_name="export",
-        )
-        tracks_button.click(
-            on_tracks,
-            [
-                tracks_file,
-                tracks_matcher,
-                interval,
-                next_frames,
-                merge_window,
-                max_frames,
-                min_gap,
-                min_covisible,
-                min_motion,
-                tracks_state,
-            ],
-            [tracks_summary, tracks_stats, tracks_files, tracks_viewer, tracks_state],
-            api_name="tracks",
-        )
-        tracks_3d_button.click(
-            on_tracks_3d, [tracks_state, tracks_fov], tracks_3d_link, api_name="tracks_view3d"
         )
         view3d_button.click(
             on_view3d,
