@@ -416,8 +416,17 @@ def run_tracks(args) -> int:
         )
         for path in args.inputs
     ]
-    for summary in run_jobs(jobs, args.workers, args.ray):
-        print(summary)
+    from tqdm import tqdm
+
+    with tqdm(total=100, desc="tracks", unit="%", file=sys.stderr, leave=False) as bar:
+
+        def progress(fraction: float, text: str) -> None:
+            bar.set_postfix_str(text, refresh=False)
+            bar.update(round(100 * fraction) - bar.n)
+
+        for summary in run_jobs(jobs, args.workers, args.ray, progress):
+            bar.reset()
+            print(summary)
     return 0
 
 

@@ -51,8 +51,10 @@ def _run(job: TrackJob) -> str:
     return job.run()[1]
 
 
-def run_jobs(jobs: list[TrackJob], workers: int = 1, ray_address: str | None = None):
+def run_jobs(jobs: list[TrackJob], workers: int = 1, ray_address: str | None = None, progress=None):
     """Summaries of the jobs as they finish (sequences are independent).
+
+    ``progress(fraction, text)`` follows the stages of each job run in this process.
 
     ``ray_address``: "local" starts a Ray instance on this machine with ``workers`` CPUs;
     any other value is passed to ``ray.init`` (e.g. "auto" for the cluster this machine
@@ -63,7 +65,7 @@ def run_jobs(jobs: list[TrackJob], workers: int = 1, ray_address: str | None = N
         return
     if workers <= 1 or len(jobs) == 1:
         for job in jobs:
-            yield job.run()[1]
+            yield job.run(progress)[1]
         return
     with mp.get_context("spawn").Pool(workers) as pool:
         yield from pool.imap_unordered(_run, jobs)
