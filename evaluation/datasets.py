@@ -26,6 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from annotate.formats import read_anhir
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 # Harvard protocol (paper supplement): random rotation, translation and scale of one side.
 HARVARD_ROTATION_DEG = 50.0
@@ -145,13 +147,6 @@ def load_harvard(folder: Path, seed: int = 0) -> Dataset:
     return Dataset(f"harvard/{folder.name}", "corners", "affine", tuple(pairs))
 
 
-def read_anhir_landmarks(path: Path) -> np.ndarray:
-    """ANHIR landmark CSV (header ",X,Y", an index column then x, y) -> (N, 2)."""
-    with open(path, newline="") as handle:
-        rows = list(csv.reader(handle))
-    return np.array([[float(r[1]), float(r[2])] for r in rows[1:] if len(r) >= 3], np.float64)
-
-
 def load_birl(table: Path) -> Dataset:
     """An ANHIR pair table (pairs-imgs-lnds_*.csv); source is image 0, target image 1."""
 
@@ -164,8 +159,8 @@ def load_birl(table: Path) -> Dataset:
     pairs = []
     with open(table, newline="") as handle:
         for row in csv.DictReader(handle):
-            points0 = read_anhir_landmarks(resolve(row["Source landmarks"]))
-            points1 = read_anhir_landmarks(resolve(row["Target landmarks"]))
+            points0 = read_anhir(resolve(row["Source landmarks"]))
+            points1 = read_anhir(resolve(row["Target landmarks"]))
             count = min(len(points0), len(points1))
             path1 = resolve(row["Target image"])
             diagonal = row.get("Image diagonal [pixels]")

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from evaluation.datasets import read_anhir_landmarks
+from annotate.formats import read_anhir
 from matchers import create_matcher, load_image
 from matchers.geometry import EstimatorOptions
 from matchers.metrics import landmark_error
@@ -32,7 +32,7 @@ def test_quick_start_pair_is_registered_by_the_default_matcher():
     image1 = load_image(EXAMPLES / "histology_reference.jpg")
     matches = create_matcher("sift").match(image0.rgb, image1.rgb)
     fit = EstimatorOptions("affine").fit(matches.kpts0, matches.kpts1, matches.confidence)
-    landmarks0 = read_anhir_landmarks(EXAMPLES / "histology_moving.csv")
-    landmarks1 = read_anhir_landmarks(EXAMPLES / "histology_reference.csv")
+    landmarks0 = read_anhir(EXAMPLES / "histology_moving.csv")
+    landmarks1 = read_anhir(EXAMPLES / "histology_reference.csv")
     error = landmark_error(fit.matrix, landmarks0, landmarks1)
     assert fit.success and error < 5.0, f"landmark error {error:.1f} px"

@@ -1,0 +1,1 @@
+"""Landmark ground truth: the store, its formats, and (later) editing, QA and evaluation."""
