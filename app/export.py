@@ -108,7 +108,7 @@ def rendered_images(outcome: PairOutcome) -> dict[str, np.ndarray]:
         "matches": pipeline.render_matches(outcome, max_height=full_height),
         "inliers": pipeline.render_inliers(outcome, max_height=full_height),
     }
-    images.update(pipeline.warped_views(outcome))
+    images.update(outcome.warped_views)
     if "warped" in images:
         image1 = render.as_rgb(outcome.image1.rgb)
         for mode, params in FUSION_EXPORTS.items():

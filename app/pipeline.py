@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -35,6 +36,32 @@ class PairOutcome:
     estimate_seconds: float
     K0: np.ndarray | None = None
     K1: np.ndarray | None = None
+
+    @cached_property
+    def warped_views(self) -> dict[str, np.ndarray]:
+        """Image 0 warped onto image 1 (planar models), or the rectified pair (F, E);
+        empty when the fit failed. Full resolution of image 1; computed once per outcome
+        (views, overlays and exports share it) and read-only."""
+        geometry = self.geometry
+        if not geometry.success:
+            return {}
+        image0, image1 = self.image0.rgb, self.image1.rgb
+        if geometry.model in PLANAR_MODELS:
+            views = {"warped": render.warp_onto(image0, image1, geometry.matrix)}
+        else:
+            F = geometry.matrix
+            if geometry.model == "essential":
+                F = fundamental_from_essential(F, self.K0, self.K1)
+            inliers = geometry.inliers
+            rectified = rectify_pair(
+                image0, image1, F, self.matches.kpts0[inliers], self.matches.kpts1[inliers]
+            )
+            if rectified is None:
+                return {}
+            views = {"rectified0": rectified[0], "rectified1": rectified[1]}
+        for image in views.values():
+            image.setflags(write=False)
+        return views
 
 
 def match_pair(
@@ -135,30 +162,9 @@ def render_inliers(outcome: PairOutcome, max_height: int = 720) -> np.ndarray:
     return render.with_legend(canvas, legend)
 
 
-def warped_views(outcome: PairOutcome) -> dict[str, np.ndarray]:
-    """Image 0 warped onto image 1 (planar models), or the rectified pair (F, E);
-    empty when the fit failed. Full resolution of image 1."""
-    geometry = outcome.geometry
-    if not geometry.success:
-        return {}
-    image0, image1 = outcome.image0.rgb, outcome.image1.rgb
-    if geometry.model in PLANAR_MODELS:
-        return {"warped": render.warp_onto(image0, image1, geometry.matrix)}
-    F = geometry.matrix
-    if geometry.model == "essential":
-        F = fundamental_from_essential(F, outcome.K0, outcome.K1)
-    inliers = geometry.inliers
-    rectified = rectify_pair(
-        image0, image1, F, outcome.matches.kpts0[inliers], outcome.matches.kpts1[inliers]
-    )
-    if rectified is None:
-        return {}
-    return {"rectified0": rectified[0], "rectified1": rectified[1]}
-
-
 def fusion(outcome: PairOutcome, mode: str, **params) -> np.ndarray | None:
     """A fusion overlay of warped image 0 and image 1 (planar models only)."""
-    views = warped_views(outcome)
+    views = outcome.warped_views
     if "warped" not in views:
         return None
     return render.fuse(mode, views["warped"], render.as_rgb(outcome.image1.rgb), **params)

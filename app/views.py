@@ -32,7 +32,7 @@ def matches_view(outcome: PairOutcome, inliers_only: bool) -> np.ndarray:
 
 def warped_view(outcome: PairOutcome) -> np.ndarray | None:
     """Image 0 warped onto image 1, or both rectified side by side (F)."""
-    views = pipeline.warped_views(outcome)
+    views = outcome.warped_views
     if "warped" in views:
         return for_display(views["warped"])
     if "rectified0" in views:

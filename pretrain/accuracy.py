@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from matchers.geometry import symmetric_epipolar_distance
-from matchers.reconstruction import relative_from_world
+from matchers.reconstruction import relative_from_world, world_to_camera
 
 from .tracks import Tracks
 
@@ -101,7 +101,5 @@ def flow_errors(
 def read_trajectory_log(path) -> list[tuple[np.ndarray, np.ndarray]]:
     """World-to-camera (R, t) per frame from an Open3D/Redwood trajectory.log (a line of
     indices, then the 4x4 camera-to-world matrix, per frame)."""
-    from matchers.reconstruction import world_to_camera
-
     rows = [line.split() for line in open(path) if line.strip()]
     return [world_to_camera(np.array(rows[i + 1 : i + 5], float)) for i in range(0, len(rows), 5)]

@@ -1,4 +1,7 @@
-"""Test helpers: synthetic images and pairs."""
+"""Test helpers: synthetic images and pairs, an offline browser page."""
+
+import contextlib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -51,3 +54,54 @@ def write_pair(folder, width: int = 640, height: int = 480, seed: int = 5, dtype
             Image.fromarray(image).save(path)
         paths.append(path)
     return paths[0], paths[1], H
+
+
+SCREENSHOTS = Path(__file__).resolve().parents[1] / "out" / "screenshots"
+CHROMIUM = Path("/usr/bin/chromium")
+_FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
+]
+_LOCAL = (
+    "http://127.0.0.1",
+    "http://localhost",
+    "ws://127.0.0.1",
+    "ws://localhost",
+    "data:",
+    "blob:",
+)
+
+
+@contextlib.contextmanager
+def offline_page(width: int = 1500, height: int = 1400):
+    """(page, outside): Debian's Chromium headless with every non-local request aborted and
+    recorded in ``outside``; skips the test when Chromium is not installed."""
+    import pytest
+    from playwright.sync_api import sync_playwright
+
+    if not CHROMIUM.exists():
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    outside: list[str] = []
+
+    def route(request_route):
+        if request_route.request.url.startswith(_LOCAL):
+            request_route.continue_()
+        else:
+            outside.append(request_route.request.url)
+            request_route.abort()
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=_FLAGS)
+        page = browser.new_page(viewport={"width": width, "height": height}, accept_downloads=True)
+        page.route("**/*", route)
+        try:
+            yield page, outside
+        finally:
+            browser.close()

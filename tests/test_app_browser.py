@@ -5,55 +5,18 @@ import io
 import re
 import time
 import zipfile
-from pathlib import Path
 
 import pytest
-from helpers import write_pair
-from playwright.sync_api import sync_playwright
+from helpers import SCREENSHOTS, offline_page, write_pair
 
 pytestmark = pytest.mark.browser
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
-]
-LOCAL = (
-    "http://127.0.0.1",
-    "http://localhost",
-    "ws://127.0.0.1",
-    "ws://localhost",
-    "data:",
-    "blob:",
-)
-SCREENSHOTS = Path(__file__).resolve().parents[1] / "out" / "screenshots"
 
 
 @pytest.fixture
 def page(app_url):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
-    outside: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
-        page = browser.new_page(viewport={"width": 1500, "height": 1400}, accept_downloads=True)
-
-        def route(request_route):
-            if request_route.request.url.startswith(LOCAL):
-                request_route.continue_()
-            else:
-                outside.append(request_route.request.url)
-                request_route.abort()
-
-        page.route("**/*", route)
+    with offline_page() as (page, outside):
         page.goto(app_url, wait_until="load")
         yield page
-        browser.close()
     assert outside == [], f"the page tried to reach {outside}"
 
 
@@ -91,7 +54,6 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
     count = int(found[1])
     assert count > 50
     assert "affine fit" in info_text(page)
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOTS / "match.png"), full_page=True)
 
     page.locator("#model").get_by_text("homography").click()

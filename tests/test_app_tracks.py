@@ -6,7 +6,7 @@ import zipfile
 
 import pytest
 from gradio_client import Client, handle_file
-from test_app_browser import CHROMIUM, FLAGS, SCREENSHOTS
+from helpers import SCREENSHOTS, offline_page
 from test_tracks import synthetic_video
 
 
@@ -59,25 +59,10 @@ def test_tracks_tab_explains_bad_input(app_url, tmp_path):
 @pytest.mark.browser
 @pytest.mark.data
 def test_kitti_recording_in_the_embedded_viewer(app_url, data_dir, tmp_path):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed")
-    from playwright.sync_api import sync_playwright
-
     upload = zip_of(data_dir / "video/kitti_seq1/image_l", tmp_path / "kitti.zip", step=2, limit=12)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
-        page = browser.new_page(viewport={"width": 1500, "height": 1300})
-        # The rerun viewer page asks for web fonts and a version check: blocked, as offline.
-        page.route(
-            "**/*",
-            lambda r: (
-                r.continue_()
-                if r.request.url.startswith(
-                    ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")
-                )
-                else r.abort()
-            ),
-        )
+    # The rerun viewer page asks for web fonts, telemetry and a version check: aborted, as
+    # offline; the recording must render without them.
+    with offline_page(1500, 1300) as (page, _):
         page.goto(app_url, wait_until="load")
         page.get_by_role("tab", name="Tracks").click()
         page.locator("#tracks_file input[type=file]").set_input_files(str(upload))
@@ -95,7 +80,5 @@ def test_kitti_recording_in_the_embedded_viewer(app_url, data_dir, tmp_path):
         frame = page.frame_locator("#tracks_viewer iframe")
         frame.locator("canvas").first.wait_for(timeout=60_000)
         page.wait_for_timeout(15_000)  # the wasm viewer loads and draws the recording
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SCREENSHOTS / "tracks_viewer.png"), full_page=True)
         assert "tracks" in page.locator("#tracks_summary").inner_text()
-        browser.close()

@@ -6,7 +6,7 @@ import urllib.request
 import numpy as np
 import pytest
 from gradio_client import Client, handle_file
-from test_app_browser import CHROMIUM, FLAGS, LOCAL, SCREENSHOTS
+from helpers import SCREENSHOTS, offline_page
 
 from app.view3d import SceneViewer
 from matchers.reconstruction import Camera, Scene, intrinsics_from_fov
@@ -40,29 +40,12 @@ def test_reprojection_filter_updates_the_points(viewer):
 
 @pytest.mark.browser
 def test_viser_page_renders_offline(viewer):
-    if not CHROMIUM.exists():
-        pytest.skip("Debian's chromium is not installed")
-    from playwright.sync_api import sync_playwright
-
-    outside = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=FLAGS)
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.route(
-            "**/*",
-            lambda r: (
-                r.continue_()
-                if r.request.url.startswith(LOCAL)
-                else (outside.append(r.request.url), r.abort())
-            ),
-        )
+    with offline_page(1280, 800) as (page, outside):
         page.goto(f"http://127.0.0.1:{viewer.port}/", wait_until="load")
         page.get_by_text("400 of 500 points shown").wait_for(timeout=30_000)
         assert page.locator("canvas").count() >= 1
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         page.wait_for_timeout(2000)
         page.screenshot(path=str(SCREENSHOTS / "view3d.png"))
-        browser.close()
     assert outside == []
 
 
