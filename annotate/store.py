@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import sqlite3
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+DEFAULT_DATABASE = Path("annotations.sqlite")  # in the working folder; every entry point takes --db
 CONVENTION = "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel"
 
 # Migration k brings a database from version k - 1 to k; run in order, each in a transaction.
@@ -51,11 +53,36 @@ MIGRATIONS = {
         CREATE INDEX landmarks_by_pair ON landmarks (pair_id);
         CREATE INDEX edits_by_pair ON edits (pair_id, id);
     """,
+    # The diagonal an imported pair table gives for rTRE (ANHIR rounds it); NULL = computed
+    # from the target image's size.
+    2: "ALTER TABLE pairs ADD COLUMN diagonal1 REAL",
 }
+NAME_RULE = "1-120 characters, no '/', '\\', control characters or leading '.'"
 
 
 class StoreError(ValueError):
     """A request the store cannot honour; the message says why."""
+
+
+def checked_name(kind: str, name: str) -> str:
+    """``name`` when it is safe as a project or pair name (it also names exported files)."""
+    text = str(name).strip()
+    if (
+        not 1 <= len(text) <= 120
+        or text.startswith(".")
+        or any(c in "/\\" or ord(c) < 32 for c in text)
+    ):
+        raise StoreError(f"{kind} name {name!r} is not allowed: {NAME_RULE}")
+    return text
+
+
+@dataclass(frozen=True)
+class Pair:
+    id: int
+    name: str
+    image0: int
+    image1: int
+    diagonal1: float | None  # from an imported pair table; None = from the target's size
 
 
 @dataclass(frozen=True)
@@ -85,6 +112,12 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def _annotator(name: str) -> str:
+    if not str(name).strip():
+        raise StoreError("an edit needs an annotator name")
+    return str(name).strip()
 
 
 def _now() -> str:
@@ -149,6 +182,7 @@ class LandmarkStore:
 
     def project(self, name: str) -> int:
         """The id of the project ``name``, created when new."""
+        name = checked_name("project", name)
         with self._transaction() as db:
             db.execute(
                 "INSERT OR IGNORE INTO projects (name, created_at) VALUES (?, ?)", (name, _now())
@@ -183,8 +217,13 @@ class LandmarkStore:
             raise StoreError(f"no image with id {image_id}")
         return ImageRecord(*row)
 
-    def add_pair(self, project: str, name: str, image0: int, image1: int) -> int:
+    def add_pair(
+        self, project: str, name: str, image0: int, image1: int, diagonal1: float | None = None
+    ) -> int:
+        name = checked_name("pair", name)
         project_id = self.project(project)
+        for image in (image0, image1):
+            self.image_record(image)
         with self._transaction() as db:
             existing = db.execute(
                 "SELECT id, image0_id, image1_id FROM pairs WHERE project_id = ? AND name = ?",
@@ -195,19 +234,42 @@ class LandmarkStore:
                     raise StoreError(f"pair {name!r} of {project!r} holds other images")
                 return existing[0]
             return db.execute(
-                "INSERT INTO pairs (project_id, image0_id, image1_id, name) VALUES (?, ?, ?, ?)",
-                (project_id, image0, image1, name),
+                "INSERT INTO pairs (project_id, image0_id, image1_id, name, diagonal1) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (project_id, image0, image1, name, diagonal1),
             ).lastrowid
 
-    def pairs(self, project: str) -> list[tuple[int, str, int, int]]:
-        """(pair id, name, image0 id, image1 id) of a project."""
-        return list(
-            self.db.execute(
-                "SELECT pairs.id, pairs.name, image0_id, image1_id FROM pairs JOIN projects ON "
-                "projects.id = project_id WHERE projects.name = ? ORDER BY pairs.id",
+    def pairs(self, project: str) -> list[Pair]:
+        """The pairs of a project, oldest first."""
+        return [
+            Pair(*row)
+            for row in self.db.execute(
+                "SELECT pairs.id, pairs.name, image0_id, image1_id, diagonal1 FROM pairs JOIN "
+                "projects ON projects.id = project_id WHERE projects.name = ? ORDER BY pairs.id",
                 (project,),
             )
-        )
+        ]
+
+    def pair(self, pair_id: int) -> Pair:
+        row = self.db.execute(
+            "SELECT id, name, image0_id, image1_id, diagonal1 FROM pairs WHERE id = ?", (pair_id,)
+        ).fetchone()
+        if row is None:
+            raise StoreError(f"no image pair with id {pair_id}")
+        return Pair(*row)
+
+    def check_points(self, pair_id: int, x0: float, y0: float, x1: float, y1: float) -> None:
+        """Refuse a landmark outside its images (pixel centres run from 0 to size - 1;
+        a point may sit anywhere on the border pixels, i.e. within half a pixel)."""
+        pair = self.pair(pair_id)
+        for index, image, x, y in ((0, pair.image0, x0, y0), (1, pair.image1, x1, y1)):
+            record = self.image_record(image)
+            inside = -0.5 <= x <= record.width - 0.5 and -0.5 <= y <= record.height - 0.5
+            if not (inside and math.isfinite(x) and math.isfinite(y)):
+                raise StoreError(
+                    f"point ({x:g}, {y:g}) is outside image {index} "
+                    f"({record.width}x{record.height} pixels)"
+                )
 
     # Landmarks and their history ---------------------------------------------
 
@@ -223,6 +285,8 @@ class LandmarkStore:
         ]
 
     def add(self, pair_id: int, x0: float, y0: float, x1: float, y1: float, annotator: str) -> int:
+        self.check_points(pair_id, x0, y0, x1, y1)
+        annotator = _annotator(annotator)
         with self._transaction() as db:
             now = _now()
             landmark = db.execute(
@@ -236,8 +300,10 @@ class LandmarkStore:
     def move(
         self, landmark_id: int, x0: float, y0: float, x1: float, y1: float, annotator: str
     ) -> None:
+        annotator = _annotator(annotator)
         with self._transaction() as db:
             pair_id, before = self._live(db, landmark_id)
+            self.check_points(pair_id, x0, y0, x1, y1)
             now = _now()
             db.execute(
                 "UPDATE landmarks SET x0 = ?, y0 = ?, x1 = ?, y1 = ?, updated_at = ? WHERE id = ?",
@@ -246,6 +312,7 @@ class LandmarkStore:
             self._record(db, pair_id, landmark_id, "move", before, [x0, y0, x1, y1], annotator, now)
 
     def delete(self, landmark_id: int, annotator: str) -> None:
+        annotator = _annotator(annotator)
         with self._transaction() as db:
             pair_id, before = self._live(db, landmark_id)
             now = _now()

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from annotate.project import EXPORT_FORMATS
+from annotate.store import DEFAULT_DATABASE
 from matchers.geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, ImageLoadError, load_image
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, create_matcher, markdown_table
@@ -125,8 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "datasets",
         type=Path,
-        nargs="+",
+        nargs="*",
         help="dataset folders (SRIF category, Harvard set, BIRL, Oxford, WxBS) or parents",
+    )
+    evaluate.add_argument(
+        "--project", action="append", help="an annotation project's landmarks as ground truth"
+    )
+    evaluate.add_argument(
+        "--db", type=Path, default=DEFAULT_DATABASE, help="the annotation database (--project)"
     )
     _add_matcher_options(evaluate, multiple=True)
     _add_estimator_options(evaluate, model_default=None)
@@ -234,6 +242,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="unpickle a source that holds Python objects (only if you trust it)",
     )
 
+    project = commands.add_parser(
+        "project", help="annotation projects: import ground truth, export landmarks, list"
+    )
+    project.add_argument("--db", type=Path, default=DEFAULT_DATABASE, help="annotation database")
+    actions = project.add_subparsers(dest="action", required=True)
+    actions.add_parser("list", help="projects, pairs and landmark counts")
+    samples = actions.add_parser("import-samples", help="BIRL and WxBS of the shared data")
+    samples.add_argument("data_dir", type=Path, help="the shared data folder (../shared/data)")
+    anhir = actions.add_parser("import-anhir", help="an ANHIR pair table with its landmarks")
+    anhir.add_argument("table", type=Path)
+    anhir.add_argument("--name", required=True, help="project to import into")
+    wxbs = actions.add_parser("import-wxbs", help="WxBS scenes (01.*, 02.*, corrs.txt)")
+    wxbs.add_argument("folder", type=Path)
+    wxbs.add_argument("--name", required=True, help="project to import into")
+    export = actions.add_parser("export", help="write every pair's landmarks")
+    export.add_argument("name", help="project")
+    export.add_argument("--format", choices=EXPORT_FORMATS, default="anhir")
+    export.add_argument("--out", type=Path, required=True, help="output folder")
+
     listing = commands.add_parser("list", help="list the registered matchers and their options")
     listing.add_argument("--markdown", action="store_true", help="print the docs table")
     return parser
@@ -281,11 +308,22 @@ def run_eval(args) -> int:
     from evaluation.runner import evaluate, summarize
 
     positions = parse_positions(args.pairs)
-    datasets = [d.select(positions) for path in args.datasets for d in discover(path, args.seed)]
+    datasets = [d for path in args.datasets for d in discover(path, args.seed)]
+    if args.project:
+        from annotate.evaluate import project_dataset
+        from annotate.store import LandmarkStore
+
+        if not args.db.is_file():
+            print(f"error: no annotation database at {args.db}", file=sys.stderr)
+            return 2
+        with LandmarkStore(args.db) as store:
+            datasets += [project_dataset(store, p, args.model or "affine") for p in args.project]
+    datasets = [d.select(positions) for d in datasets]
     datasets = [d for d in datasets if d.pairs]
     if not datasets:
+        sources = [*map(str, args.datasets), *(f"project {p}" for p in args.project or [])]
         print(
-            "error: no dataset with pairs found under " + ", ".join(map(str, args.datasets)),
+            "error: no dataset with pairs found in " + (", ".join(sources) or "(none given)"),
             file=sys.stderr,
         )
         return 2
@@ -315,6 +353,34 @@ def run_serve(args) -> int:
     from .server import launch
 
     launch(args.host, args.port, args.auth, args.max_upload_mb, args.concurrency, args.max_pixels)
+    return 0
+
+
+def run_project(args) -> int:
+    from annotate import project
+    from annotate.store import LandmarkStore
+
+    with LandmarkStore(args.db) as store:
+        if args.action == "import-samples":
+            counts = project.import_samples(store, args.data_dir)
+            print(", ".join(f"{name}: {n} pairs" for name, n in counts.items()))
+        elif args.action == "import-anhir":
+            print(f"{len(project.import_anhir_table(store, args.name, args.table))} pairs")
+        elif args.action == "import-wxbs":
+            print(f"{len(project.import_wxbs(store, args.name, args.folder))} pairs")
+        elif args.action == "export":
+            written = [
+                path
+                for pair in store.pairs(args.name)
+                for path in project.export_pair(store, pair.id, args.out, args.format)
+            ]
+            print(f"wrote {len(written)} files to {args.out}")
+        else:
+            for name in store.projects():
+                pairs = store.pairs(name)
+                print(f"{name}: {len(pairs)} pairs")
+                for pair in pairs:
+                    print(f"  {pair.name}: {len(store.landmarks(pair.id))} landmarks")
     return 0
 
 
@@ -448,6 +514,7 @@ def main(argv: list[str] | None = None) -> int:
         "tracks": run_tracks,
         "list": run_list,
         "convert-checkpoint": run_convert,
+        "project": run_project,
     }
     try:
         return handlers[args.command](args)

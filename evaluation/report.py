@@ -37,10 +37,13 @@ def format_table(summaries: Sequence[Summary], thresholds=THRESHOLDS) -> str:
     rtre = [s for s in summaries if s.rtre]
     if rtre:
         lines.append("")
-        lines.append("ANHIR rTRE (landmark error / target diagonal):")
+        lines.append("ANHIR rTRE (landmark error / target diagonal), fit | non-rigid B-spline:")
         for s in rtre:
             values = ", ".join(f"{key} {value:.4f}" for key, value in s.rtre.items())
             lines.append(f"  {s.dataset} / {s.matcher}: {values}")
+            if s.rtre_nonrigid:
+                values = ", ".join(f"{k} {v:.4f}" for k, v in s.rtre_nonrigid.items())
+                lines.append(f"  {' ' * len(s.dataset + s.matcher)}  non-rigid: {values}")
     return "\n".join(lines)
 
 
@@ -58,6 +61,8 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                 "error_px",
                 "rtre_mean",
                 "rtre_median",
+                "rtre_nonrigid_mean",
+                "rtre_nonrigid_median",
                 "seconds",
                 "reason",
             ]
@@ -73,6 +78,8 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                     f"{r.error:.4f}",
                     "" if r.rtre is None else f"{r.rtre['mean']:.6f}",
                     "" if r.rtre is None else f"{r.rtre['median']:.6f}",
+                    "" if r.rtre_nonrigid is None else f"{r.rtre_nonrigid['mean']:.6f}",
+                    "" if r.rtre_nonrigid is None else f"{r.rtre_nonrigid['median']:.6f}",
                     f"{r.seconds:.3f}",
                     r.reason,
                 ]
@@ -91,6 +98,7 @@ def write_summary_csv(summaries: Sequence[Summary], path: Path, thresholds=THRES
                 *[f"SR@{t}" for t in thresholds],
                 *[f"AUC@{t}" for t in thresholds],
                 *[f"rTRE_{k}" for k in rtre_keys],
+                *[f"rTRE_nonrigid_{k}" for k in rtre_keys],
                 "mean_seconds",
             ]
         )
@@ -104,6 +112,10 @@ def write_summary_csv(summaries: Sequence[Summary], path: Path, thresholds=THRES
                     *[f"{s.success[t]:.4f}" for t in thresholds],
                     *[f"{s.auc[t]:.4f}" for t in thresholds],
                     *[f"{row['rtre'][k]:.6f}" if s.rtre else "" for k in rtre_keys],
+                    *[
+                        f"{row['rtre_nonrigid'][k]:.6f}" if s.rtre_nonrigid else ""
+                        for k in rtre_keys
+                    ],
                     f"{s.mean_seconds:.3f}",
                 ]
             )

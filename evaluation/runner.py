@@ -3,7 +3,9 @@
 Per pair: match, fit the dataset's model with RANSAC (3 px, confidence 0.99999,
 2000 iterations, as evaluate_datasets.py; the ``EstimatorOptions`` defaults),
 compute the protocol's error (inf when the fit fails). Per dataset and matcher:
-success rate and AUC at 5/10/20 px, and ANHIR rTRE statistics for landmark datasets.
+success rate and AUC at 5/10/20 px, and for landmark datasets with a target diagonal
+(tissue sections) ANHIR rTRE after the fit and after a non-rigid B-spline registration
+under the matches, as the paper registers them.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from matchers.base import Matcher
+from matchers.deformation import register_nonrigid
 from matchers.geometry import EstimatorOptions, symmetric_epipolar_distance, warp_image
 from matchers.imageio import load_image
 from matchers.metrics import (
@@ -40,7 +43,8 @@ class PairResult:
     error: float  # pixels; inf when the fit failed
     reason: str  # why the fit failed, empty otherwise
     seconds: float  # matching time
-    rtre: dict[str, float] | None = None  # landmark datasets only
+    rtre: dict[str, float] | None = None  # landmark datasets with a diagonal only
+    rtre_nonrigid: dict[str, float] | None = None  # the same after B-spline registration
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class Summary:
     auc: dict[float, float]
     rtre: dict[str, float] | None = field(default=None)
     mean_seconds: float = 0.0
+    rtre_nonrigid: dict[str, float] | None = field(default=None)
 
 
 def load_pair_images(pair: EvalPair) -> tuple[np.ndarray, np.ndarray]:
@@ -78,13 +83,15 @@ def evaluate_pair(
     matches = matcher.match(image0, image1)
     seconds = time.perf_counter() - start
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
-    rtre = None
+    rtre = rtre_nonrigid = None
     if dataset.protocol == "corners":
         error = corner_error(geometry.matrix, pair.H_0to1, image0.shape[1], image0.shape[0])
     elif dataset.protocol == "landmarks":
         errors = transfer_errors(geometry.matrix, pair.points0, pair.points1)
         error = float(np.mean(errors))
-        rtre = relative_tre(errors, pair.diagonal1) if pair.diagonal1 else None
+        if pair.diagonal1:
+            rtre = relative_tre(errors, pair.diagonal1)
+            rtre_nonrigid = _nonrigid_rtre(matches, geometry, options, image0, image1, pair)
     else:
         error = (
             float(np.mean(symmetric_epipolar_distance(pair.points0, pair.points1, geometry.matrix)))
@@ -101,7 +108,25 @@ def evaluate_pair(
         geometry.reason,
         seconds,
         rtre,
+        rtre_nonrigid,
     )
+
+
+def _nonrigid_rtre(matches, geometry, options, image0, image1, pair) -> dict[str, float]:
+    """rTRE after the B-spline registration on top of the affine fit (the affine's own
+    rTRE when the fit failed or too few matches support a deformation)."""
+    if not geometry.success or options.model != "affine":
+        return relative_tre(np.full(len(pair.points0), np.inf), pair.diagonal1)
+    registration = register_nonrigid(
+        matches.kpts0,
+        matches.kpts1,
+        (image0.shape[1], image0.shape[0]),
+        (image1.shape[1], image1.shape[0]),
+        affine=geometry,
+        estimator=options,
+    )
+    moved = registration.transform_points(pair.points0)
+    return relative_tre(np.linalg.norm(moved - pair.points1, axis=1), pair.diagonal1)
 
 
 def evaluate(
@@ -130,6 +155,7 @@ def summarize(results: Iterable[PairResult], thresholds=THRESHOLDS) -> list[Summ
     for (dataset, matcher), group in groups.items():
         errors = [r.error for r in group]
         per_pair_rtre = [r.rtre for r in group if r.rtre is not None]
+        nonrigid = [r.rtre_nonrigid for r in group if r.rtre_nonrigid is not None]
         summaries.append(
             Summary(
                 dataset,
@@ -139,6 +165,7 @@ def summarize(results: Iterable[PairResult], thresholds=THRESHOLDS) -> list[Summ
                 exact_auc(errors, thresholds),
                 aggregate_rtre(per_pair_rtre) if per_pair_rtre else None,
                 float(np.mean([r.seconds for r in group])),
+                aggregate_rtre(nonrigid) if nonrigid else None,
             )
         )
     return summaries

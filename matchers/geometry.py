@@ -19,6 +19,7 @@ import numpy as np
 
 MODELS = ("similarity", "affine", "homography", "fundamental", "essential")
 PLANAR_MODELS = ("similarity", "affine", "homography")
+RANSAC_SEED = 0  # OpenCV's sampler is seeded before every fit (its state is per thread)
 MIN_MATCHES: Mapping[str, int] = MappingProxyType(
     {"similarity": 2, "affine": 3, "homography": 4, "fundamental": 8, "essential": 5}
 )
@@ -141,6 +142,7 @@ def estimate_geometry(
     order = np.arange(count)
     if method == "usac_prosac" and scores is not None:
         order = np.argsort(-np.asarray(scores), kind="stable")
+    cv2.setRNGSeed(RANSAC_SEED)  # the same matches always give the same fit
     try:
         matrix, mask = _fit(
             kpts0[order],

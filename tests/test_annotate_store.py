@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from annotate import formats
-from annotate.store import SCHEMA_VERSION, LandmarkStore, StoreError
+from annotate.store import MIGRATIONS, SCHEMA_VERSION, LandmarkStore, StoreError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,7 +66,51 @@ def test_images_are_identified_by_content_and_size(store):
         store.image("c" * 64, 20, 10)
     assert store.image_record(image).width == 10
     pair = pair_in(store)
-    assert pair_in(store) == pair and store.pairs("demo")[0][1] == "a-b"
+    assert pair_in(store) == pair and store.pairs("demo")[0].name == "a-b"
+
+
+def test_points_outside_unknown_pairs_and_unsafe_names_are_refused(store):
+    pair = pair_in(store)  # image 0 is 640x480, image 1 800x600
+    store.add(pair, -0.5, 479.5, 799.5, 0, "ann")  # the outer edges of the border pixels
+    for outside, where in (((640, 10, 5, 5), "image 0"), ((5, 5, 5, 600.2), "image 1")):
+        with pytest.raises(StoreError, match=f"outside {where}"):
+            store.add(pair, *outside, "ann")
+    with pytest.raises(StoreError, match="outside image 0"):
+        store.add(pair, float("nan"), 1, 1, 1, "ann")
+    landmark = store.add(pair, 1, 1, 1, 1, "ann")
+    with pytest.raises(StoreError, match="outside image 1"):
+        store.move(landmark, 1, 1, 900, 1, "ann")
+    assert coordinates(store, pair)[-1] == (1, 1, 1, 1)  # the refused move changed nothing
+    with pytest.raises(StoreError, match="no image pair with id 999"):
+        store.add(999, 1, 1, 1, 1, "ann")
+    with pytest.raises(StoreError, match="needs an annotator"):
+        store.add(pair, 1, 1, 1, 1, "  ")
+    image = store.image("d" * 64, 10, 10)
+    for name in ("../../etc/passwd", "a/b", "a\\b", ".hidden", "", "x" * 121, "tab\there"):
+        with pytest.raises(StoreError, match="not allowed"):
+            store.add_pair("demo", name, image, image)
+        with pytest.raises(StoreError, match="not allowed"):
+            store.project(name)
+    with pytest.raises(StoreError, match="no image with id"):
+        store.add_pair("demo", "ok", image, 12345)
+
+
+def test_a_version_1_database_is_migrated_in_place(tmp_path):
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript(MIGRATIONS[1] + "; PRAGMA user_version = 1;")
+    db.execute("INSERT INTO projects (name, created_at) VALUES ('p', 'then')")
+    db.execute("INSERT INTO images (sha256, width, height) VALUES ('e', 100, 50)")
+    db.execute("INSERT INTO pairs (project_id, image0_id, image1_id, name) VALUES (1, 1, 1, 'x')")
+    db.commit()
+    db.close()
+    with LandmarkStore(path) as store:
+        assert store.schema_version() == SCHEMA_VERSION == 2
+        (pair,) = store.pairs("p")
+        assert pair.name == "x" and pair.diagonal1 is None
+        store.add(pair.id, 1, 1, 2, 2, "ann")  # and it is writable
+    with LandmarkStore(path) as store:  # opening again migrates nothing twice
+        assert len(store.landmarks(pair.id)) == 1
 
 
 def test_schema_is_versioned_and_newer_databases_are_refused(tmp_path):
@@ -87,7 +131,7 @@ store = LandmarkStore(sys.argv[1])
 images = store.image("a" * 64, 640, 480), store.image("b" * 64, 640, 480)
 pair = store.add_pair("demo", "a-b", *images)
 for i in range(int(sys.argv[3])):
-    landmark = store.add(pair, i, i, i, i, sys.argv[2])
+    landmark = store.add(pair, i % 400, i % 400, i % 400, i % 400, sys.argv[2])
     print(landmark, flush=True)
 """
 
@@ -106,7 +150,7 @@ def test_several_processes_annotating_at_once_lose_nothing(tmp_path):
     reported = [set(map(int, w.communicate(timeout=120)[0].split())) for w in writers]
     assert all(w.returncode == 0 for w in writers)
     with LandmarkStore(path) as store:
-        (pair,) = [p[0] for p in store.pairs("demo")]
+        (pair,) = [p.id for p in store.pairs("demo")]
         stored = store.landmarks(pair)
     assert len(stored) == 240 and {m.id for m in stored} == set().union(*reported)
     assert {m.annotator for m in stored} == {f"annotator{i}" for i in range(4)}
@@ -131,7 +175,7 @@ def test_a_writer_killed_mid_edit_loses_no_committed_edit(tmp_path):
     assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     db.close()
     with LandmarkStore(path) as store:
-        stored = {m.id for m in store.landmarks(store.pairs("demo")[0][0])}
+        stored = {m.id for m in store.landmarks(store.pairs("demo")[0].id)}
     assert set(committed) <= stored
 
 
