@@ -158,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument(
         "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
     )
+    serve.add_argument(
+        "--db", type=Path, default=DEFAULT_DATABASE, help="where landmarks are kept (SQLite)"
+    )
 
     view3d = commands.add_parser(
         "view3d", help="relative pose and triangulated points of a pair or a sequence, in viser"
@@ -352,7 +355,15 @@ def run_eval(args) -> int:
 def run_serve(args) -> int:
     from .server import launch
 
-    launch(args.host, args.port, args.auth, args.max_upload_mb, args.concurrency, args.max_pixels)
+    launch(
+        args.host,
+        args.port,
+        args.auth,
+        args.max_upload_mb,
+        args.concurrency,
+        args.max_pixels,
+        database=args.db,
+    )
     return 0
 
 

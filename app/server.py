@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+from pathlib import Path
 
 from matchers.imageio import DEFAULT_MAX_PIXELS
 
@@ -33,6 +34,7 @@ def launch(
     concurrency: int = 2,
     max_pixels: int = DEFAULT_MAX_PIXELS,
     block: bool = True,
+    database: Path | None = None,
 ):
     """Start the app and print its URL; returns the Blocks (``block`` False keeps it in
     the background, for tests)."""
@@ -40,7 +42,11 @@ def launch(
     from .ui import EXAMPLES_DIR, build_demo
 
     credentials = parse_auth(auth)
-    demo = build_demo(max_pixels=max_pixels, host=host)
+    from annotate.store import DEFAULT_DATABASE
+
+    database = Path(database or DEFAULT_DATABASE)
+    database.parent.mkdir(parents=True, exist_ok=True)
+    demo = build_demo(max_pixels=max_pixels, host=host, database=database)
     demo.queue(default_concurrency_limit=concurrency, max_size=64)
     demo.launch(
         server_name=host,
@@ -53,7 +59,11 @@ def launch(
         quiet=True,
         footer_links=["api"],
     )
-    print(f"MatchAnything Studio is running at {demo.local_url}  (Ctrl+C to stop)", flush=True)
+    print(
+        f"MatchAnything Studio is running at {demo.local_url}  (Ctrl+C to stop); "
+        f"landmarks are kept in {database.resolve()}",
+        flush=True,
+    )
     if block:
         demo.block_thread()
     return demo

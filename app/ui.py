@@ -13,12 +13,15 @@ from pathlib import Path
 
 import gradio as gr
 
+from annotate.store import DEFAULT_DATABASE
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, LoadedImage, load_image
 from matchers.reconstruction import two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
 from . import views
+from .annotate_tab import add_annotate_tab
+from .evaluate_tab import add_evaluate_tab
 from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
 from .scene_inputs import intrinsics_for
@@ -58,9 +61,11 @@ def build_demo(
     max_pixels: int = DEFAULT_MAX_PIXELS,
     examples_dir: Path = EXAMPLES_DIR,
     host: str = "127.0.0.1",
+    database: Path = DEFAULT_DATABASE,
 ) -> gr.Blocks:
     """The app. ``cache`` holds built matchers across sessions (one per process); 3D
-    views are served by viser on ``host`` (the app's own interface)."""
+    views are served by viser on ``host`` (the app's own interface); landmarks are kept
+    in the SQLite ``database``."""
     cache = cache or MatcherCache()
     scratch = tempfile.TemporaryDirectory(prefix="matchanything-exports-")
 
@@ -293,6 +298,7 @@ def build_demo(
                         transform = gr.JSON(label="Transform", elem_id="transform")
                     with gr.Row():
                         export_button = gr.Button("Export zip", elem_id="export")
+                        to_annotate = gr.Button("Annotate this pair", elem_id="to_annotate")
                         export_file = gr.File(
                             label="Download", interactive=False, elem_id="export_file"
                         )
@@ -303,7 +309,21 @@ def build_demo(
                         view3d_button = gr.Button("Open 3D view", elem_id="view3d")
                         view3d_link = gr.Markdown(elem_id="view3d_link")
 
+        annotate0, annotate1 = add_annotate_tab(database, cache, scratch.name)
+        add_evaluate_tab(database, cache, scratch.name)
         add_tracks_tab(scratch.name, host)
+
+        to_annotate.click(
+            lambda a, b: (
+                a,
+                b,
+                "The pair is in the Annotate tab's upload fields: open a "
+                "project there and press Add pair.",
+            ),
+            [file0, file1],
+            [annotate0, annotate1, info],
+            api_visibility="private",
+        )
 
         file0.change(on_preview, file0, preview0, api_visibility="private")
         file1.change(on_preview, file1, preview1, api_visibility="private")

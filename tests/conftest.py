@@ -23,10 +23,11 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
-def app_url():
+def app_url(tmp_path_factory):
     """The app served in this process on a free local port, as ``matchanything serve`` does."""
     from app.server import free_port, launch
 
-    demo = launch(port=free_port(), block=False)
+    database = tmp_path_factory.mktemp("annotations") / "gt.sqlite"
+    demo = launch(port=free_port(), block=False, database=database)
     yield demo.local_url
     demo.close()

@@ -1,0 +1,283 @@
+"""One annotator's state in the Annotate tab, and the edits a click or button makes.
+
+No gradio here: the tab turns events into these calls and shows ``render()``. Every
+edit goes straight to the store (one transaction each); the session only remembers
+what is on screen: the pair, a point waiting for its partner, the selected landmark,
+the matcher's suggestions and the zoom of each view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from annotate import project
+from annotate.assist import (
+    Prediction,
+    compare_annotators,
+    leave_one_out,
+    outlier_flags,
+    predict_partner,
+    spread_suggestions,
+)
+from annotate.store import LandmarkStore, StoreError
+from matchers.base import Matcher
+from matchers.geometry import EstimatorOptions
+from matchers.imageio import load_image
+
+from .annotate_views import Marker, Viewport, nearest_marker, render_view
+
+QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
+SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes
+
+
+@dataclass
+class Pending:
+    which: int  # the image the lone point is in
+    x: float
+    y: float
+
+
+@dataclass
+class AnnotateSession:
+    database: Path
+    project: str | None = None
+    pair_id: int | None = None
+    rgb: tuple = (None, None)  # (image 0, image 1) as RGB uint8
+    grey: tuple = (None, None)  # float32, for the correlation refinement
+    zoom: list = field(default_factory=lambda: [1.0, 1.0])
+    centre: list = field(default_factory=lambda: [None, None])
+    pending: Pending | None = None
+    prediction: Prediction | None = None
+    selected: int | None = None  # landmark id
+    suggestions: list = field(default_factory=list)  # rows x0, y0, x1, y1, confidence
+    qa_model: str = "affine"
+
+    def store(self) -> LandmarkStore:
+        return LandmarkStore(self.database)
+
+    # Pair ---------------------------------------------------------------------
+
+    def open_pair(self, store: LandmarkStore, pair_id: int) -> str:
+        pair = store.pair(pair_id)
+        images = [
+            load_image(project.image_path(store, i), max_pixels=400_000_000).rgb
+            for i in (pair.image0, pair.image1)
+        ]
+        self.pair_id, self.rgb = pair_id, tuple(images)
+        self.grey = tuple(image.mean(axis=2).astype(np.float32) for image in images)
+        self.zoom, self.centre = [1.0, 1.0], [None, None]
+        self.pending = self.prediction = self.selected = None
+        self.suggestions = []
+        return f"Opened {pair.name}."
+
+    def _require_pair(self) -> int:
+        if self.pair_id is None:
+            raise StoreError("Open or add an image pair first.")
+        return self.pair_id
+
+    def viewport(self, which: int) -> Viewport:
+        height, width = self.rgb[which].shape[:2]
+        return Viewport.around((width, height), self.zoom[which], self.centre[which])
+
+    def points(self, store: LandmarkStore) -> tuple[list, np.ndarray, np.ndarray]:
+        marks = store.landmarks(self._require_pair())
+        points0, points1 = project.pair_points(store, self.pair_id)
+        return marks, points0, points1
+
+    # Clicks and buttons ----------------------------------------------------------
+
+    def click(self, store: LandmarkStore, which: int, u: float, v: float, annotator: str) -> str:
+        """A click at view pixel (u, v) of image ``which``: moves the selected landmark,
+        selects the marker under it, completes a pending pair, or starts one."""
+        self._require_pair()
+        x, y = self.viewport(which).to_image(u, v)
+        marks, *points = self.points(store)
+        if self.selected is not None:
+            mark = next(m for m in marks if m.id == self.selected)
+            moved = [mark.x0, mark.y0, mark.x1, mark.y1]
+            moved[2 * which : 2 * which + 2] = [x, y]
+            store.move(mark.id, *moved, annotator)
+            self.selected = None
+            return f"Moved landmark {self._number(marks, mark.id)} in image {which}."
+        hit = None if self.pending else nearest_marker(self.viewport(which), u, v, points[which])
+        if hit is not None:
+            self.selected = marks[hit].id
+            self.centre = [tuple(points[0][hit]), tuple(points[1][hit])]
+            return (
+                f"Selected landmark {hit + 1}: click in either image to move its point there, "
+                "or press Delete."
+            )
+        if self.pending is not None and self.pending.which != which:
+            ends = {self.pending.which: (self.pending.x, self.pending.y), which: (x, y)}
+            return self._add(store, *ends[0], *ends[1], annotator, marks)
+        self.pending = Pending(which, x, y)
+        self.centre[which] = (x, y)
+        self.prediction = self._predict(points)
+        hint = "; or Accept prediction" if self.prediction else ""
+        return (
+            f"Point in image {which} at ({x:.1f}, {y:.1f}): click its partner in "
+            f"image {1 - which}{hint}."
+        )
+
+    def _predict(self, points) -> Prediction | None:
+        pending = self.pending
+        source, target = (0, 1) if pending.which == 0 else (1, 0)
+        return predict_partner(
+            (pending.x, pending.y),
+            points[source],
+            points[target],
+            self.grey[source],
+            self.grey[target],
+            self.qa_model,
+        )
+
+    def _add(self, store, x0, y0, x1, y1, annotator, marks) -> str:
+        store.add(self.pair_id, x0, y0, x1, y1, annotator)
+        self.pending = self.prediction = None
+        return f"Added landmark {len(marks) + 1}."
+
+    def accept_prediction(self, store: LandmarkStore, annotator: str) -> str:
+        if self.pending is None or self.prediction is None:
+            raise StoreError("Click a point first; its predicted partner can then be accepted.")
+        marks, *_ = self.points(store)
+        ends = {self.pending.which: (self.pending.x, self.pending.y)}
+        ends[1 - self.pending.which] = self.prediction.point
+        return self._add(store, *ends[0], *ends[1], annotator, marks)
+
+    def delete_selected(self, store: LandmarkStore, annotator: str) -> str:
+        if self.selected is None:
+            raise StoreError("Select a landmark first (click its marker or its table row).")
+        marks, *_ = self.points(store)
+        number = self._number(marks, self.selected)
+        store.delete(self.selected, annotator)
+        self.selected = None
+        return f"Deleted landmark {number}."
+
+    def select_row(self, store: LandmarkStore, row: int) -> str:
+        marks, points0, points1 = self.points(store)
+        if not 0 <= row < len(marks):
+            raise StoreError(f"There is no landmark in row {row + 1}.")
+        self.selected, self.pending, self.prediction = marks[row].id, None, None
+        self.centre = [tuple(points0[row]), tuple(points1[row])]
+        return f"Selected landmark {row + 1}."
+
+    def cancel(self) -> str:
+        self.pending = self.prediction = self.selected = None
+        return "Nothing selected."
+
+    def undo(self, store: LandmarkStore) -> str:
+        self.selected = None
+        return "Undid the last edit." if store.undo(self._require_pair()) else "Nothing to undo."
+
+    def redo(self, store: LandmarkStore) -> str:
+        self.selected = None
+        return "Redid an edit." if store.redo(self._require_pair()) else "Nothing to redo."
+
+    def set_zoom(self, which: int, zoom: float) -> None:
+        self.zoom[which] = float(zoom)
+
+    @staticmethod
+    def _number(marks, landmark_id: int) -> int:
+        return next(i for i, m in enumerate(marks) if m.id == landmark_id) + 1
+
+    # Suggestions -------------------------------------------------------------------
+
+    def suggest(self, store: LandmarkStore, matcher: Matcher) -> str:
+        _, points0, _ = self.points(store)
+        matches = matcher.match(*self.rgb)
+        model = "homography" if self.qa_model == "homography" else "affine"
+        geometry = EstimatorOptions(model=model).fit(
+            matches.kpts0, matches.kpts1, matches.confidence
+        )
+        if not geometry.success:
+            self.suggestions = []
+            return f"No suggestions: {geometry.reason}."
+        rows = spread_suggestions(matches, geometry.inliers, SUGGESTIONS, points0)
+        self.suggestions = [tuple(row) for row in rows]
+        return (
+            f"{len(rows)} suggestions from {len(matches)} matches "
+            f"({geometry.num_inliers} {model} inliers): accept or reject S1."
+        )
+
+    def accept_suggestion(self, store: LandmarkStore, annotator: str) -> str:
+        if not self.suggestions:
+            raise StoreError("No suggestion is waiting; press Suggest from matcher first.")
+        marks, *_ = self.points(store)
+        x0, y0, x1, y1, _ = self.suggestions.pop(0)
+        return self._add(store, x0, y0, x1, y1, annotator, marks)
+
+    def reject_suggestion(self) -> str:
+        if not self.suggestions:
+            raise StoreError("No suggestion is waiting.")
+        self.suggestions.pop(0)
+        return f"Rejected; {len(self.suggestions)} suggestions left."
+
+    # What is shown -------------------------------------------------------------------
+
+    def qa_table(self, store: LandmarkStore) -> list[list]:
+        """One row per landmark: number, points, leave-one-out residual, outlier flag."""
+        marks, points0, points1 = self.points(store)
+        residuals = leave_one_out(points0, points1, self.qa_model)
+        flags = outlier_flags(residuals)
+        return [
+            [
+                i + 1,
+                round(m.x0, 2),
+                round(m.y0, 2),
+                round(m.x1, 2),
+                round(m.y1, 2),
+                None if np.isnan(r) else round(float(r), 2),
+                "yes" if flag else "",
+                m.annotator,
+            ]
+            for i, (m, r, flag) in enumerate(zip(marks, residuals, flags, strict=True))
+        ]
+
+    def render(self, store: LandmarkStore) -> tuple[np.ndarray, np.ndarray]:
+        marks, points0, points1 = self.points(store)
+        flags = outlier_flags(leave_one_out(points0, points1, self.qa_model))
+        views = []
+        for which, points in ((0, points0), (1, points1)):
+            markers = [
+                Marker(
+                    *points[i],
+                    str(i + 1),
+                    "selected" if m.id == self.selected else "outlier" if flags[i] else "landmark",
+                )
+                for i, m in enumerate(marks)
+            ]
+            markers += [
+                Marker(
+                    row[2 * which], row[2 * which + 1], f"S{k + 1}" if k == 0 else "", "suggestion"
+                )
+                for k, row in enumerate(self.suggestions)
+            ]
+            if self.pending is not None and self.pending.which == which:
+                markers.append(Marker(self.pending.x, self.pending.y, "", "pending"))
+            if self.prediction is not None and self.pending.which != which:
+                markers.append(Marker(*self.prediction.point, "?", "prediction"))
+            views.append(render_view(self.rgb[which], self.viewport(which), markers))
+        return views[0], views[1]
+
+    def compare(self, store: LandmarkStore, first: str, second: str) -> str:
+        marks, points0, points1 = self.points(store)
+        by = {
+            name: [i for i, m in enumerate(marks) if m.annotator == name]
+            for name in (first, second)
+        }
+        if not by[first] or not by[second]:
+            return f"Both {first!r} and {second!r} need landmarks on this pair to be compared."
+        a, b = by[first], by[second]
+        agreement = compare_annotators(points0[a], points1[a], points0[b], points1[b])
+        if not agreement.matched:
+            return f"No landmark of {first} has a counterpart of {second} within 15 px."
+        return (
+            f"**{first} vs {second}**: {agreement.matched} landmarks in common "
+            f"({agreement.only_first} only {first}, {agreement.only_second} only {second}). "
+            f"Image 0: mean {agreement.distance0.mean():.2f} px apart; image 1: mean "
+            f"{agreement.distance1.mean():.2f} px, median {np.median(agreement.distance1):.2f} px, "
+            f"max {agreement.distance1.max():.2f} px."
+        )
