@@ -6,6 +6,7 @@ import tempfile
 from pathlib import Path
 
 import gradio as gr
+import pandas as pd
 
 from annotate.evaluate import PROJECT_MODELS, project_dataset
 from annotate.store import LandmarkStore
@@ -69,7 +70,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             f"({dataset.protocol} protocol)."
         )
         return (
-            gr.Dataframe(value=rows, headers=headers),
+            pd.DataFrame(rows, columns=headers),
             str(folder / "success_rate.png"),
             [str(folder / "summary.csv"), str(folder / "pairs.csv")],
             note,
@@ -83,7 +84,9 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             "landmarks (fundamental model, for 3D scenes)."
         )
         with gr.Row():
-            project_name = gr.Dropdown(label="Project", choices=[], elem_id="eval_project")
+            project_name = gr.Dropdown(
+                label="Project", choices=[], allow_custom_value=True, elem_id="eval_project"
+            )
             model = gr.Radio(
                 list(PROJECT_MODELS), value="affine", label="Model", elem_id="eval_model"
             )

@@ -11,6 +11,7 @@ import numpy as np
 
 from matchers import render
 from matchers.base import Matcher
+from matchers.deformation import NonRigid, register_nonrigid
 from matchers.geometry import (
     PLANAR_MODELS,
     EstimatorOptions,
@@ -36,6 +37,23 @@ class PairOutcome:
     estimate_seconds: float
     K0: np.ndarray | None = None
     K1: np.ndarray | None = None
+    nonrigid: bool = False  # warp with a B-spline deformation on top of an affine fit
+
+    @cached_property
+    def registration(self) -> NonRigid | None:
+        """The B-spline registration under the matches (``nonrigid`` and a successful
+        affine fit only)."""
+        if not (self.nonrigid and self.geometry.success and self.geometry.model == "affine"):
+            return None
+        image0, image1 = self.image0.rgb, self.image1.rgb
+        return register_nonrigid(
+            self.matches.kpts0,
+            self.matches.kpts1,
+            (image0.shape[1], image0.shape[0]),
+            (image1.shape[1], image1.shape[0]),
+            affine=self.geometry,
+            estimator=self.options,
+        )
 
     @cached_property
     def warped_views(self) -> dict[str, np.ndarray]:
@@ -46,7 +64,10 @@ class PairOutcome:
         if not geometry.success:
             return {}
         image0, image1 = self.image0.rgb, self.image1.rgb
-        if geometry.model in PLANAR_MODELS:
+        if self.registration is not None:
+            size1 = (image1.shape[1], image1.shape[0])
+            views = {"warped": self.registration.warp_image(render.as_rgb(image0), size1)}
+        elif geometry.model in PLANAR_MODELS:
             views = {"warped": render.warp_onto(image0, image1, geometry.matrix)}
         else:
             F = geometry.matrix
@@ -72,15 +93,17 @@ def match_pair(
     options: EstimatorOptions,
     K0: np.ndarray | None = None,
     K1: np.ndarray | None = None,
+    nonrigid: bool = False,
 ) -> PairOutcome:
-    """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E)."""
+    """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E;
+    ``nonrigid``: warp with a B-spline deformation on top of an affine fit)."""
     start = time.perf_counter()
     matches = matcher.match(image0.rgb, image1.rgb)
     match_seconds = time.perf_counter() - start
-    return _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1)
+    return _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid)
 
 
-def reestimate(outcome: PairOutcome, options: EstimatorOptions) -> PairOutcome:
+def reestimate(outcome: PairOutcome, options: EstimatorOptions, nonrigid: bool = False):
     """The same matches with a new robust fit (no re-matching)."""
     return _fitted(
         outcome.image0,
@@ -91,10 +114,13 @@ def reestimate(outcome: PairOutcome, options: EstimatorOptions) -> PairOutcome:
         options,
         outcome.K0,
         outcome.K1,
+        nonrigid,
     )
 
 
-def _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1) -> PairOutcome:
+def _fitted(
+    image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid
+) -> PairOutcome:
     start = time.perf_counter()
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence, K0, K1)
     return PairOutcome(
@@ -108,6 +134,7 @@ def _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K
         time.perf_counter() - start,
         K0,
         K1,
+        nonrigid,
     )
 
 

@@ -105,6 +105,7 @@ def build_demo(
         fusion_mode,
         alpha,
         tile,
+        nonrigid=False,
         progress=gr.Progress(),
     ):
         progress(0.05, desc="Loading images")
@@ -116,17 +117,19 @@ def build_demo(
             match_threshold=float(match_threshold),
             max_matches=int(max_matches) or None,
         )
-        outcome = match_pair(
-            image0, image1, built, matcher, EstimatorOptions(model, method, float(threshold))
-        )
+        options = EstimatorOptions(model, method, float(threshold))
+        outcome = match_pair(image0, image1, built, matcher, options, nonrigid=bool(nonrigid))
         progress(0.85, desc="Rendering")
         return render(outcome, inliers_only, fusion_mode, alpha, tile)
 
     @user_errors
-    def on_reestimate(outcome, model, method, threshold, inliers_only, fusion_mode, alpha, tile):
+    def on_reestimate(
+        outcome, model, method, threshold, inliers_only, fusion_mode, alpha, tile, nonrigid=False
+    ):
         if outcome is None:
             raise gr.Error("Match a pair first; re-estimating reuses its matches.")
-        outcome = reestimate(outcome, EstimatorOptions(model, method, float(threshold)))
+        options = EstimatorOptions(model, method, float(threshold))
+        outcome = reestimate(outcome, options, nonrigid=bool(nonrigid))
         return render(outcome, inliers_only, fusion_mode, alpha, tile)
 
     @user_errors
@@ -253,6 +256,12 @@ def build_demo(
                         threshold = gr.Slider(
                             0.5, 20.0, value=3.0, step=0.5, label="Inlier threshold (px)"
                         )
+                        nonrigid = gr.Checkbox(
+                            False,
+                            label="Non-rigid warp: B-spline deformation on top of the affine "
+                            "(tissue sections)",
+                            elem_id="nonrigid",
+                        )
                 with gr.Column(scale=3):
                     info = gr.Markdown(
                         "Upload two images or pick an example, then press **Match**.",
@@ -355,13 +364,14 @@ def build_demo(
                 method,
                 threshold,
                 *view_inputs,
+                nonrigid,
             ],
             outputs,
             api_name="match",
         ).then(show_certainty, outcome_state, certainty_image, api_visibility="private")
         reestimate_button.click(
             on_reestimate,
-            [outcome_state, model, method, threshold, *view_inputs],
+            [outcome_state, model, method, threshold, *view_inputs, nonrigid],
             outputs,
             api_name="reestimate",
         )

@@ -77,7 +77,21 @@ def info_markdown(outcome: PairOutcome) -> str:
             )
     else:
         lines.append(f"**No {geometry.model}**: {geometry.reason}")
+    if outcome.nonrigid:
+        lines.append(nonrigid_line(outcome))
     return "\n\n".join(lines)
+
+
+def nonrigid_line(outcome: PairOutcome) -> str:
+    registration = outcome.registration
+    if registration is None:
+        return "Non-rigid warp: needs a successful affine fit."
+    if registration.forward is None:
+        return (
+            f"Non-rigid warp: only {registration.matches_used} matches near the affine; "
+            "the warp stays affine."
+        )
+    return f"Non-rigid warp: B-spline fitted to {registration.matches_used} matches."
 
 
 def reliable_inliers(model: str) -> int:

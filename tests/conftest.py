@@ -23,11 +23,16 @@ def data_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
-def app_url(tmp_path_factory):
+def app_database(tmp_path_factory) -> Path:
+    """The annotation database of the app that ``app_url`` serves."""
+    return tmp_path_factory.mktemp("annotations") / "gt.sqlite"
+
+
+@pytest.fixture(scope="session")
+def app_url(app_database):
     """The app served in this process on a free local port, as ``matchanything serve`` does."""
     from app.server import free_port, launch
 
-    database = tmp_path_factory.mktemp("annotations") / "gt.sqlite"
-    demo = launch(port=free_port(), block=False, database=database)
+    demo = launch(port=free_port(), block=False, database=app_database)
     yield demo.local_url
     demo.close()

@@ -56,9 +56,11 @@ def table(page) -> list[list[str]]:
 
 
 def wait_rows(page, count: int) -> list[list[str]]:
+    """The rows on screen, once the table holds ``count`` (its grid counts the header)."""
     page.wait_for_function(
-        "a => document.querySelectorAll(a[0]).length === a[1]",
-        arg=[ROWS, count],
+        "n => document.querySelector('#qa_table [role=grid]')"
+        "?.getAttribute('aria-rowcount') === String(n + 1)",
+        arg=count,
         timeout=30_000,
     )
     return table(page)
@@ -150,3 +152,30 @@ def test_annotate_a_pair_and_export_anhir(page, tmp_path):
     shown = [[float(c) for c in row[1:5]] for row in table(page)]
     np.testing.assert_allclose(exported, shown, atol=0.006)  # the table rounds to 0.01
     page.screenshot(path=str(SCREENSHOTS / "annotate.png"), full_page=True)
+
+
+@pytest.mark.data
+def test_sample_project_qa_and_evaluation(page, data_dir):
+    page.get_by_role("tab", name="Annotate").click()
+    page.locator("#samples").click()
+    wait_status(page, "Sample projects ready: birl")
+    project = page.locator("#project input")
+    project.fill("birl")
+    project.press("Enter")
+    page.locator("#open_project").click()
+    wait_status(page, "Project \\*?\\*?birl")
+    page.locator("#pair input").click()
+    page.get_by_role("option", name="Rat-Kidney_PanCytokeratin->Rat-Kidney_HE").click()
+    wait_status(page, "Opened Rat-Kidney")
+    rows = wait_rows(page, 69)  # (the first dozen are on screen)
+    assert rows and all(r[-1] == "import:pairs-imgs-lnds_histol.csv" for r in rows)
+    page.screenshot(path=str(SCREENSHOTS / "annotate_birl.png"), full_page=True)
+
+    page.get_by_role("tab", name="Evaluate").click()
+    choice = page.locator("#eval_project input")
+    choice.fill("birl")
+    choice.press("Enter")
+    page.locator("#evaluate").click()
+    page.locator("#eval_plot img").first.wait_for(timeout=120_000)
+    assert "2 pairs of birl" in page.locator("#eval_note").inner_text()
+    page.screenshot(path=str(SCREENSHOTS / "evaluate.png"), full_page=True)

@@ -118,3 +118,28 @@ def test_concurrent_users_get_their_own_results(app_url, tmp_path):
         name = Path(pairs[index][0]).name
         assert name in info
         assert json.loads(archive.read("matches.json"))["image0"]["name"] == name
+
+
+@pytest.mark.data
+def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
+    from annotate.project import import_samples
+    from annotate.store import LandmarkStore
+    from evaluation.datasets import load_birl
+    from evaluation.runner import evaluate, summarize
+    from matchers.registry import create_matcher
+
+    with LandmarkStore(app_database) as store:  # another writer beside the running app
+        import_samples(store, data_dir)
+    client = Client(app_url, verbose=False)
+    table, plot, files, note = client.predict(
+        "birl", ["sift", "orb"], "affine", api_name="/evaluate_project"
+    )
+    assert "2 pairs of **birl**" in note
+    rows = {row[0]: dict(zip(table["headers"], row, strict=True)) for row in table["data"]}
+    assert set(rows) == {"sift", "orb"} and rows["sift"]["pairs"] == 2
+    table_csv = data_dir / "histology/birl/data-images/pairs-imgs-lnds_histol.csv"
+    (published,) = summarize(evaluate(create_matcher("sift"), "sift", load_birl(table_csv)))
+    assert rows["sift"]["rTRE mean"] == round(published.rtre["average_of_mean"], 5)
+    assert Path(plot).stat().st_size > 1000
+    summary = next(Path(f) for f in files if Path(f).name == "summary.csv")
+    assert summary.read_text().count("project/birl") == 2

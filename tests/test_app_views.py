@@ -76,3 +76,36 @@ def test_certainty_view_only_for_dense_matchers(tmp_path):
     assert heat.shape[1] == 400 and heat.shape[0] == 300 + 40  # overlay + colour bar
     left, right = heat[150, 5].astype(int), heat[150, 394].astype(int)
     assert left[2] > left[1] and right[0] > left[0] + 60  # viridis: blue-purple at 0, yellow at 1
+
+
+def test_nonrigid_warp_follows_an_elastic_deformation():
+    import cv2
+    from helpers import textured_image
+    from PIL import Image
+
+    from app.pipeline import reestimate
+
+    image0 = textured_image(360, 480, seed=8)
+    ys, xs = np.mgrid[0:360, 0:480].astype(np.float32)
+    # image 1 samples image 0 along a smooth, clearly non-affine displacement
+    map_x = xs + 7 * np.sin(ys / 50)
+    map_y = ys + 6 * np.cos(xs / 70)
+    image1 = cv2.remap(image0, map_x, map_y, cv2.INTER_LINEAR)
+    loaded = []
+    for index, image in enumerate((image0, image1)):
+        buffer = __import__("io").BytesIO()
+        Image.fromarray(image).save(buffer, format="PNG")
+        loaded.append(load_image(buffer.getvalue(), name=f"elastic{index}.png"))
+    options = EstimatorOptions("affine", threshold=5.0)
+    affine = match_pair(*loaded, create_matcher("sift"), "sift", options)
+    elastic = reestimate(affine, options, nonrigid=True)
+    assert elastic.registration.forward is not None
+    assert "B-spline fitted to" in views.info_markdown(elastic)
+
+    def error(outcome):
+        warped = outcome.warped_views["warped"].astype(float)
+        inside = slice(40, -40)
+        return np.abs(warped[inside, inside] - image1[inside, inside]).mean()
+
+    print(f"mean abs error: affine {error(affine):.1f}, non-rigid {error(elastic):.1f}")
+    assert error(elastic) < 0.6 * error(affine)

@@ -1,0 +1,79 @@
+"""The Annotate tab's logic without a browser: zoomed clicks land on the right pixel,
+selection, moves, redo, annotator identity and comparison."""
+
+from types import SimpleNamespace
+
+import gradio as gr
+import numpy as np
+import pytest
+from helpers import write_pair
+
+from annotate import project
+from annotate.store import LandmarkStore, StoreError
+from app.annotate_session import AnnotateSession
+from app.annotate_tab import annotator_name
+from app.annotate_views import Viewport
+
+
+@pytest.fixture
+def opened(tmp_path):
+    path0, path1, H = write_pair(tmp_path, 640, 480)
+    store = LandmarkStore(tmp_path / "gt.sqlite")
+    pair = store.add_pair(
+        "p", "a-b", project.import_image(store, path0), project.import_image(store, path1)
+    )
+    session = AnnotateSession(store.path)
+    session.open_pair(store, pair)
+    yield session, store, pair
+    store.close()
+
+
+@pytest.mark.parametrize("zoom", [1, 3, 8])
+def test_view_pixels_and_image_pixels_map_both_ways(zoom):
+    viewport = Viewport.around((1000, 700), zoom, (10.0, 690.0))  # clamped at a corner
+    assert viewport.left == 0 and viewport.top + viewport.height == 700
+    for u, v in ((0, 0), (37, 12), (viewport.display_size[0] - 1, 5)):
+        x, y = viewport.to_image(u, v)
+        np.testing.assert_allclose(viewport.to_view(x, y), (u, v), atol=1e-9)
+    assert viewport.display_size[0] == pytest.approx(640, abs=1)
+    assert viewport.sx == pytest.approx(0.64 * zoom, rel=0.01)
+
+
+def test_zoomed_clicks_place_subpixel_landmarks_and_select_move_redo(opened):
+    session, store, pair = opened
+    session.click(store, 0, 100, 100, "ann")  # view = image at zoom 1 (640 px wide)
+    session.set_zoom(1, 8)
+    session.centre[1] = (300.0, 200.0)
+    message = session.click(store, 1, 321, 162, "ann")  # 8 view px per image px
+    assert message == "Added landmark 1."
+    (mark,) = store.landmarks(pair)
+    viewport = session.viewport(1)
+    assert (mark.x1, mark.y1) == pytest.approx(viewport.to_image(321, 162))
+    assert mark.x1 % 1 != 0  # finer than a pixel
+    assert "Selected landmark 1" in session.click(store, 0, 102, 99, "ann")
+    assert session.click(store, 0, 200, 50, "bob") == "Moved landmark 1 in image 0."
+    assert (store.landmarks(pair)[0].x0, store.landmarks(pair)[0].y0) == (200, 50)
+    assert session.undo(store) == "Undid the last edit." and store.landmarks(pair)[0].x0 == 100
+    assert session.redo(store) == "Redid an edit." and store.landmarks(pair)[0].x0 == 200
+    assert session.redo(store) == "Nothing to redo."
+    with pytest.raises(StoreError, match="Select a landmark"):
+        session.delete_selected(store, "ann")
+    with pytest.raises(StoreError, match="no landmark in row 5"):
+        session.select_row(store, 4)
+
+
+def test_annotators_are_compared_on_the_same_pair(opened):
+    session, store, pair = opened
+    for offset, who in ((0.0, "alice"), (1.5, "bob")):
+        for x, y in ((50, 60), (300, 200), (500, 400)):
+            store.add(pair, x + offset, y, x + 10 + 2 * offset, y + 5, who)
+    text = session.compare(store, "alice", "bob")
+    assert "3 landmarks in common" in text and "image 1: mean 3.00 px" in text
+    assert "need landmarks" in session.compare(store, "alice", "carol")
+
+
+def test_the_login_name_wins_and_a_name_is_required():
+    assert annotator_name("typed", SimpleNamespace(username="alice")) == "alice"
+    assert annotator_name("  Dr. Who ", SimpleNamespace(username=None)) == "Dr. Who"
+    with pytest.raises(gr.Error, match="Enter your name"):
+        annotator_name("", SimpleNamespace(username=None))
