@@ -209,23 +209,20 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 pair_name = gr.Textbox(label="Pair name (default: the file names)")
                 add_pair_button = gr.Button("Add pair", elem_id="add_pair")
         status = gr.Markdown("Open a project to start.", elem_id="annotate_status")
+        views, zooms = [], []
         with gr.Row():
-            with gr.Column():
-                view0 = gr.Image(
-                    label="Image 0 — click to place, click a marker to select",
-                    interactive=False,
-                    format="png",
-                    elem_id="view0",
-                )
-                zoom0 = gr.Slider(1, 16, value=1, step=1, label="Zoom image 0")
-            with gr.Column():
-                view1 = gr.Image(
-                    label="Image 1 — click to place, click a marker to select",
-                    interactive=False,
-                    format="png",
-                    elem_id="view1",
-                )
-                zoom1 = gr.Slider(1, 16, value=1, step=1, label="Zoom image 1")
+            for which in (0, 1):
+                with gr.Column():
+                    views.append(
+                        gr.Image(
+                            label=f"Image {which} — click to place, click a marker to select",
+                            interactive=False,
+                            format="png",
+                            elem_id=f"view{which}",
+                        )
+                    )
+                    zooms.append(gr.Slider(1, 16, value=1, step=1, label=f"Zoom image {which}"))
+        view0, view1 = views
         with gr.Row():
             accept_prediction = gr.Button("Accept prediction", elem_id="accept_prediction")
             delete = gr.Button("Delete", elem_id="delete")
@@ -294,10 +291,9 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             **private,
         )
         pair.input(on_pick_pair, [session, pair], [*outputs, first, second], **private)
-        view0.select(on_click(0), [session, annotator], outputs, **private)
-        view1.select(on_click(1), [session, annotator], outputs, **private)
-        zoom0.release(on_zoom(0), [session, zoom0], outputs, **private)
-        zoom1.release(on_zoom(1), [session, zoom1], outputs, **private)
+        for which in (0, 1):
+            views[which].select(on_click(which), [session, annotator], outputs, **private)
+            zooms[which].release(on_zoom(which), [session, zooms[which]], outputs, **private)
         qa_model.change(on_model, [session, qa_model], outputs, **private)
         for button, method in (
             (accept_prediction, AnnotateSession.accept_prediction),
