@@ -16,6 +16,7 @@ them to original-image pixels.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -57,7 +58,11 @@ DEFAULT_CONF: dict[str, Any] = {
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
     "bf16": False,  # bfloat16 autocast on CPU (faster, slightly different outputs)
     "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
+    "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
+
+# Safetensors metadata key holding the architecture of a model trained by ``pretrain``.
+CONF_METADATA_KEY = "eloftr_conf"
 
 WEIGHTS = WeightsSpec(
     filename="matchanything_eloftr.ckpt",
@@ -320,6 +325,23 @@ class ELoFTR(nn.Module):
                 raise ValueError(
                     f"expected (1, 1, H, W) with H, W multiples of 32, got {tuple(image.shape)}"
                 )
+        c0, c1, fine0, fine1 = self.encode(image0, image1, mask0, mask1)
+        out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
+        win0, win1 = fine_windows(fine0, fine1, out, self.conf["fine_window"])
+        out.update(fine_matching(win0, win1, out, self.conf))
+        return out
+
+    def encode(self, image0, image1, mask0=None, mask1=None):
+        """Coarse and fine features of a batch of pairs.
+
+        Args:
+            image0, image1: (N, 1, H, W) grey in [0, 1], H and W multiples of 32.
+            mask0, mask1: optional (1, H/8, W/8) bool valid cells (batch 1 only).
+
+        Returns:
+            c0, c1 (N, C, H/8, W/8) transformed coarse features; fine0, fine1
+            (N, block_dims[0], H, W) fine features.
+        """
         if image0.shape == image1.shape:
             coarse, x2, x1 = self.backbone(torch.cat([image0, image1]))
             (c0, c1), (x2_0, x2_1), (x1_0, x1_1) = coarse.chunk(2), x2.chunk(2), x1.chunk(2)
@@ -328,7 +350,6 @@ class ELoFTR(nn.Module):
             c1, x2_1, x1_1 = self.backbone(image1)
         c0, c1 = self._transform(c0, c1, mask0, mask1)
         c0, c1 = (torch.nan_to_num(c, nan=0.0) for c in (c0, c1))
-        out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
         scale = math.sqrt(c0.shape[1])
         if c0.shape == c1.shape and x2_0.shape == x2_1.shape:
             fine0, fine1 = self.fine_preprocess(
@@ -337,9 +358,39 @@ class ELoFTR(nn.Module):
         else:
             fine0 = self.fine_preprocess(c0 / scale, x2_0, x1_0)
             fine1 = self.fine_preprocess(c1 / scale, x2_1, x1_1)
-        win0, win1 = fine_windows(fine0, fine1, out, self.conf["fine_window"])
-        out.update(fine_matching(win0, win1, out, self.conf))
-        return out
+        return c0, c1, fine0, fine1
+
+    def supervised(
+        self,
+        image0: torch.Tensor,
+        image1: torch.Tensor,
+        b_ids: torch.Tensor,
+        i_ids: torch.Tensor,
+        j_ids: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """The training pass: the full coarse confidence and the fine stage run on given
+        (ground-truth) coarse matches instead of thresholded ones.
+
+        Args:
+            image0, image1: (N, 1, H, W) grey in [0, 1], H and W multiples of 32.
+            b_ids, i_ids, j_ids: (M,) pair index, image-0 cell and image-1 cell.
+
+        Returns:
+            conf_matrix (N, L0, L1) and the outputs of ``fine_matching`` for the M matches.
+        """
+        c0, c1, fine0, fine1 = self.encode(image0, image1)
+        width0, width1 = c0.shape[3], c1.shape[3]
+        step = self.conf["fine_window"]
+        coarse = {
+            "conf_matrix": coarse_confidence(c0, c1, self.conf["temperature"]),
+            "b_ids": b_ids,
+            "i_ids": i_ids,
+            "j_ids": j_ids,
+            "mkpts0_c": cell_origins(i_ids, width0, step),
+            "mkpts1_c": cell_origins(j_ids, width1, step),
+        }
+        win0, win1 = fine_windows(fine0, fine1, coarse, step)
+        return {**coarse, **fine_matching(win0, win1, coarse, self.conf)}
 
     def _transform(self, c0, c1, mask0, mask1):
         """The coarse transformer, on each image's valid cells cropped to multiples of the
@@ -361,17 +412,31 @@ class ELoFTR(nn.Module):
         return out0, out1
 
 
-def coarse_matching(feat0, feat1, conf, threshold, mask0=None, mask1=None, mutual=False) -> dict:
-    """Dual-softmax matching of (1, C, H, W) coarse features."""
-    _, c, h0, w0 = feat0.shape
-    h1, w1 = feat1.shape[2:]
+def coarse_confidence(feat0, feat1, temperature: float, mask0=None, mask1=None) -> torch.Tensor:
+    """Dual-softmax confidence (N, L0, L1) of (N, C, H, W) coarse features."""
+    c = feat0.shape[1]
     f0 = feat0.flatten(2).transpose(1, 2) / math.sqrt(c)
     f1 = feat1.flatten(2).transpose(1, 2) / math.sqrt(c)
-    similarity = torch.einsum("nlc,nsc->nls", f0, f1) / conf["temperature"]
+    similarity = torch.einsum("nlc,nsc->nls", f0, f1) / temperature
     if mask0 is not None and mask1 is not None:
         valid = mask0.flatten(1)[:, :, None] & mask1.flatten(1)[:, None, :]
         similarity = similarity.masked_fill(~valid, -1e9)
-    confidence = similarity.softmax(dim=1) * similarity.softmax(dim=2)
+    return similarity.softmax(dim=1) * similarity.softmax(dim=2)
+
+
+def cell_origins(ids: torch.Tensor, width: int, step: int) -> torch.Tensor:
+    """(M, 2) float (x, y) of coarse cells ``ids`` of a grid ``width`` cells wide, times
+    ``step`` (the official coarse keypoint: no half-cell centring)."""
+    return (
+        torch.stack([ids % width, torch.div(ids, width, rounding_mode="floor")], 1) * step
+    ).float()
+
+
+def coarse_matching(feat0, feat1, conf, threshold, mask0=None, mask1=None, mutual=False) -> dict:
+    """Dual-softmax matching of (1, C, H, W) coarse features."""
+    h0, w0 = feat0.shape[2:]
+    h1, w1 = feat1.shape[2:]
+    confidence = coarse_confidence(feat0, feat1, conf["temperature"], mask0, mask1)
     keep = confidence > threshold
     keep &= _inside_border(h0, w0, mask0, conf["border_rm"], feat0.device).flatten()[None, :, None]
     keep &= _inside_border(h1, w1, mask1, conf["border_rm"], feat0.device).flatten()[None, None, :]
@@ -381,15 +446,13 @@ def coarse_matching(feat0, feat1, conf, threshold, mask0=None, mask1=None, mutua
         )
     b_ids, i_ids, j_ids = torch.where(keep)
     step = conf["fine_window"]
-    mkpts0 = torch.stack([i_ids % w0, torch.div(i_ids, w0, rounding_mode="floor")], dim=1) * step
-    mkpts1 = torch.stack([j_ids % w1, torch.div(j_ids, w1, rounding_mode="floor")], dim=1) * step
     return {
         "conf_matrix": confidence,
         "b_ids": b_ids,
         "i_ids": i_ids,
         "j_ids": j_ids,
-        "mkpts0_c": mkpts0.float(),
-        "mkpts1_c": mkpts1.float(),
+        "mkpts0_c": cell_origins(i_ids, w0, step),
+        "mkpts1_c": cell_origins(j_ids, w1, step),
         "mconf": confidence[b_ids, i_ids, j_ids],
     }
 
@@ -404,18 +467,19 @@ def _inside_border(h: int, w: int, mask, border: int, device) -> torch.Tensor:
 
 
 def fine_windows(fine0, fine1, coarse: dict, window: int):
-    """Per coarse match, image 0's window x window pixels of its cell (M, window^2, C) and
-    image 1's cell with a one-pixel ring, zero outside the image (M, (window + 2)^2, C),
-    row-major. Only the matched cells are gathered."""
+    """Per coarse match (of pair ``b_ids``), image 0's window x window pixels of its cell
+    (M, window^2, C) and image 1's cell with a one-pixel ring, zero outside the image
+    (M, (window + 2)^2, C), row-major. Only the matched cells are gathered."""
+    pair = coarse["b_ids"][:, None, None]
 
     def gather(feature, cells, size, pad):
         width = feature.shape[3] // window
-        feature = F.pad(feature[0], (pad, pad, pad, pad))  # (C, H + 2 pad, W + 2 pad)
+        feature = F.pad(feature, (pad, pad, pad, pad))  # (N, C, H + 2 pad, W + 2 pad)
         offsets = torch.arange(size, device=feature.device)
         rows = torch.div(cells, width, rounding_mode="floor")[:, None] * window + offsets
         cols = (cells % width)[:, None] * window + offsets
-        patches = feature[:, rows[:, :, None], cols[:, None, :]]  # (C, M, size, size)
-        return patches.flatten(2).permute(1, 2, 0)
+        patches = feature.permute(0, 2, 3, 1)[pair, rows[:, :, None], cols[:, None, :]]
+        return patches.flatten(1, 2)  # (M, size^2, C)
 
     return (
         gather(fine0, coarse["i_ids"], window, 0),
@@ -427,7 +491,8 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
     """Two-stage refinement of the coarse matches.
 
     Stage 1: dual softmax between the first C - slice channels of the two windows, best
-    pair in image 1's inner window. Stage 2: the last ``slice`` channels of image 0's
+    pair in image 1's inner window (``conf_matrix_f`` (M, w^2, w^2): image-0 window pixel
+    vs image-1 inner-window pixel). Stage 2: the last ``slice`` channels of image 0's
     chosen pixel against image 1's window; soft-argmax over the 3x3 block one pixel up-left
     of the stage-1 pixel (index -1 wraps, as in the official code); offset added to image 1.
     """
@@ -437,6 +502,7 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
     if m == 0:
         empty = win0.new_zeros((0, 2))
         return {
+            "conf_matrix_f": win0.new_zeros((0, cells, cells)),
             "stage1_mkpts0": empty,
             "stage1_mkpts1": empty,
             "subpix_offset": empty,
@@ -474,6 +540,7 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
         [(weights.sum(dim=1) * steps).sum(dim=1), (weights.sum(dim=2) * steps).sum(dim=1)], dim=1
     ).float()
     return {
+        "conf_matrix_f": inner.reshape(m, cells, cells),
         "stage1_mkpts0": stage1_0,
         "stage1_mkpts1": stage1_1,
         "subpix_offset": offset,
@@ -482,10 +549,25 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
     }
 
 
-def build_model(weights: str | None = None, fuse: bool = True) -> ELoFTR:
-    """The network with the official checkpoint (located via ``WEIGHTS``) loaded strictly."""
+def stored_conf(path) -> dict[str, Any]:
+    """The architecture a safetensors checkpoint records in its metadata ({} if none)."""
+    if str(path).endswith(".safetensors"):
+        from safetensors import safe_open
+
+        with safe_open(str(path), "pt") as handle:
+            text = (handle.metadata() or {}).get(CONF_METADATA_KEY)
+        return json.loads(text) if text else {}
+    return {}
+
+
+def build_model(
+    weights: str | None = None, fuse: bool = True, model_conf: dict | None = None
+) -> ELoFTR:
+    """The network with a checkpoint (located via ``WEIGHTS``) loaded strictly: the
+    official one, or one of ours whose architecture is stored in it, updated by
+    ``model_conf``."""
     path = WEIGHTS.locate(weights)
-    model = ELoFTR()
+    model = ELoFTR({**stored_conf(path), **(model_conf or {})})
     load_strict(model, read_state_dict(path), strip_prefix("matcher."), path.name)
     model.eval()
     return model.fuse() if fuse else model
@@ -498,7 +580,7 @@ class ELoFTRMatcher(Matcher):
 
     def __init__(self, **overrides: Any):
         super().__init__(**overrides)
-        self.model = build_model(self.conf["weights"], self.conf["fuse_repvgg"])
+        self.model = build_model(self.conf["weights"], self.conf["fuse_repvgg"], self.conf["model"])
 
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         """Resize to ``resize_max`` (up or down), pad to multiples of 32 with masks, run the

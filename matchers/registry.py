@@ -8,12 +8,15 @@ import threading
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 from .base import Matcher
 
 DEFAULT_MATCHER = "sift"
+# The small ELoFTR trained by ``matchanything train`` (configs/train/tiny.json), shipped here.
+TINY_ELOFTR = Path(__file__).resolve().parents[1] / "assets" / "eloftr_tiny" / "model.safetensors"
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,19 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
         weights="matchers.eloftr:WEIGHTS",
         description="The paper's EfficientLoFTR after MatchAnything pre-training (official "
         "checkpoint).",
+    ),
+    MatcherInfo(
+        name="eloftr-tiny",
+        display_name="ELoFTR-tiny (ours)",
+        kind="semi-dense",
+        target="matchers.eloftr:ELoFTRMatcher",
+        overrides={
+            "weights": str(TINY_ELOFTR),
+            "resize_max": 640,
+            "model": {"npe": (224, 224, 640, 640)},  # RoPE: trained on 224 crops, run at 640
+        },
+        description="A 1.7 M-parameter ELoFTR pre-trained here on CPU with the MatchAnything "
+        "recipe in miniature; weights ship in assets/.",
     ),
 )
 

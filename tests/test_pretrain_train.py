@@ -1,0 +1,127 @@
+"""ELoFTR's losses on hand-computed cases, the training pass of the model, and the
+``matchanything train`` CLI: a tiny run, its checkpoint and an exact resume."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from app.cli import main
+from matchers.eloftr import ELoFTR, build_model
+from pretrain.config import load_config
+from pretrain.losses import focal_loss, subpixel_l2
+
+TINY_MODEL = {
+    "block_dims": [8, 16, 32],
+    "stage_blocks": [1, 1, 1, 1],
+    "d_model": 32,
+    "nhead": 2,
+    "layers": ["self", "cross"],
+    "npe": [64, 64, 64, 64],
+}
+
+
+def test_focal_loss_by_hand():
+    confidence = torch.tensor([[0.5, 0.1], [0.2, 0.9]])
+    positive = torch.tensor([[True, False], [False, True]])
+    pos = [-0.25 * 0.5**2 * math.log(0.5), -0.25 * 0.1**2 * math.log(0.9)]
+    neg = [-0.25 * 0.1**2 * math.log(0.9), -0.25 * 0.2**2 * math.log(0.8)]
+    expected = np.mean(pos) + 2.0 * np.mean(neg)
+    assert focal_loss(confidence, positive, 0.25, 2.0, 2.0).item() == pytest.approx(expected)
+    only_positive = focal_loss(confidence, positive, 0.25, 2.0, 0.0).item()
+    assert only_positive == pytest.approx(np.mean(pos))
+    # gamma 0, alpha 1: plain cross-entropy of the positives
+    assert focal_loss(confidence, positive, 1.0, 0.0, 0.0).item() == pytest.approx(
+        -(math.log(0.5) + math.log(0.9)) / 2
+    )
+    assert focal_loss(confidence, torch.zeros_like(positive), 0.25, 2.0, 0.0).item() == 0.0
+
+
+def test_subpixel_l2_by_hand():
+    predicted = torch.tensor([[0.5, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    target = torch.tensor([[0.0, 0.5], [3.0, 0.0], [float("nan"), 0.0]])
+    # only the first row's target is reachable: (0.5^2 + 0.5^2)
+    assert subpixel_l2(predicted, target).item() == pytest.approx(0.5)
+    assert subpixel_l2(predicted[1:], target[1:]).item() == 0.0
+
+
+def test_supervised_pass_exposes_the_training_outputs():
+    torch.manual_seed(0)
+    model = ELoFTR(TINY_MODEL).train()
+    images = torch.rand(2, 1, 64, 64), torch.rand(2, 1, 64, 64)
+    ids = torch.tensor([0, 1, 1]), torch.tensor([10, 20, 27]), torch.tensor([11, 20, 35])
+    out = model.supervised(*images, *ids)
+    assert out["conf_matrix"].shape == (2, 64, 64)
+    assert out["conf_matrix_f"].shape == (3, 64, 64)
+    # coarse keypoints are the cells' origins; the stage-1 point stays inside its cell
+    np.testing.assert_array_equal(out["mkpts0_c"][0].numpy(), [16, 8])
+    assert ((out["stage1_mkpts0"] - out["mkpts0_c"]).abs() <= 3.5).all()
+    (out["conf_matrix"].sum() + out["subpix_offset"].sum()).backward()
+    assert model.backbone.layer0.rbr_dense.conv.weight.grad.abs().sum() > 0
+
+
+def _tiny_config(tmp_path, steps: int):
+    images = tmp_path / "data" / "images"
+    images.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        noise = rng.random((10, 12, 3)).astype(np.float32)
+        picture = cv2.resize(noise, (120, 100), interpolation=cv2.INTER_CUBIC)
+        cv2.imwrite(str(images / f"{k}.png"), (np.clip(picture, 0, 1) * 255).astype(np.uint8))
+    config = {
+        "model": TINY_MODEL,
+        "data": {"root": str(tmp_path / "data"), "crop": 64, "weights": {"homography": 1.0}},
+        "stimulus": {"probability": 0.5},
+        "optim": {"steps": steps, "batch_size": 2, "warmup_steps": 2, "max_fine_matches": 16},
+        "run": {"log_every": 1, "checkpoint_every": 2, "sample_every": 2},
+    }
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(config))
+    return path
+
+
+def test_train_cli_resumes_from_the_saved_step(tmp_path):
+    config = _tiny_config(tmp_path, steps=4)
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    assert main(["train", str(config), "--out", str(straight)]) == 0
+    assert main(["train", str(config), "--out", str(resumed), "--steps", "2"]) == 0
+    state = torch.load(resumed / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 2
+    assert main(["train", str(config), "--out", str(resumed), "--resume"]) == 0
+    log = [json.loads(line) for line in (resumed / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4]  # continued at 3, nothing repeated
+    assert torch.load(resumed / "checkpoint.pt", weights_only=True)["step"] == 4
+    # same data and updates as the uninterrupted run
+    a = torch.load(straight / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(resumed / "checkpoint.pt", weights_only=True)["model"]
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)
+    for name in ("config.json", "data_manifest.json", "model.safetensors"):
+        assert (resumed / name).is_file()
+    assert sorted(p.name for p in (resumed / "samples").iterdir()) == [
+        "step_000000.png",
+        "step_000002.png",
+    ]
+    assert {"loss", "coarse", "fine", "subpixel", "lr", "sources", "stimuli"} <= set(log[0])
+    # the exported weights carry their architecture and load into the matcher's builder
+    model = build_model(resumed / "model.safetensors", fuse=True)
+    assert model.conf["d_model"] == TINY_MODEL["d_model"]
+
+
+def test_variant_configs_override_their_base(tmp_path):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "train"
+    tiny = load_config(root / "tiny.json")
+    ablation = load_config(root / "tiny-no-stimulus.json")
+    assert tiny.stimulus.probability > 0 and ablation.stimulus.probability == 0
+    assert ablation.model == tiny.model and ablation.optim == tiny.optim
+    assert ablation.data == tiny.data
+    full = load_config(root / "full.json")
+    assert full.model == {} and full.run.device == "cuda"
+    with pytest.raises(ValueError, match="unknown"):
+        load_config(root / "tiny.json", {"optim": {"stepz": 3}})
