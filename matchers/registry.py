@@ -123,7 +123,7 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
             "resize_max": 640,
             "model": {"npe": (224, 224, 640, 640)},  # RoPE: trained on 224 crops, run at 640
         },
-        description="A 1.7 M-parameter ELoFTR pre-trained here on CPU with the MatchAnything "
+        description="A 0.9 M-parameter ELoFTR pre-trained here on CPU with the MatchAnything "
         "recipe in miniature; weights ship in assets/.",
     ),
 )

@@ -15,9 +15,9 @@ from .pair import TrainPair, points_flow
 
 
 class VideoSource:
-    """Frames scaled so the shorter side is the crop size; image 0 cropped at random around
-    a tracked point, image 1 cropped around where image 0's tracked points went. Ground truth is sparse:
-    only tracked pixels carry a flow."""
+    """Frames scaled so the shorter side is the crop size; image 0 cropped at random
+    around a tracked point, image 1 cropped around where image 0's tracked points went.
+    Ground truth is sparse: only tracked pixels carry a flow."""
 
     name = "video"
 

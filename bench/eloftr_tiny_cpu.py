@@ -1,0 +1,69 @@
+"""CPU benchmark of the shipped ELoFTR-tiny: seconds per 640x480 pair, end to end.
+
+Times ``create_matcher("eloftr-tiny").match`` (grey conversion, resize to 640, padding,
+network, mapping back) on graf1 / graf3 resized to 640x480 (a synthetic textured pair
+when the data is absent), median over repeats after one warm-up, for each thread count;
+SIFT on the same pair for scale. Prints the figures; never a pass/fail.
+
+    python bench/eloftr_tiny_cpu.py [--threads 1 2] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+GRAF = ROOT.parent / "shared" / "data" / "homography" / "graf"
+
+
+def test_pair() -> tuple[np.ndarray, np.ndarray]:
+    import cv2
+
+    if GRAF.is_dir():
+        images = [cv2.imread(str(GRAF / f"graf{i}.png")) for i in (1, 3)]
+    else:
+        rng = np.random.default_rng(0)
+        base = cv2.GaussianBlur((rng.random((480, 640, 3)) * 255).astype(np.uint8), (5, 5), 0)
+        images = [base, np.roll(base, 7, axis=1)]
+    return tuple(cv2.resize(im, (640, 480), interpolation=cv2.INTER_AREA) for im in images)
+
+
+def seconds_per_pair(matcher, pair, repeats: int) -> tuple[float, int]:
+    matches = matcher.match(*pair)  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        matcher.match(*pair)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), len(matches)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+
+    import torch
+
+    from matchers.registry import create_matcher
+
+    pair = test_pair()
+    print(
+        f"640x480 pair ({'graf1/graf3' if GRAF.is_dir() else 'synthetic'}), median of "
+        f"{args.repeats}"
+    )
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for name in ("eloftr-tiny", "sift"):
+            median, count = seconds_per_pair(create_matcher(name), pair, args.repeats)
+            print(f"  {name:12s} {threads} thread(s): {median:.3f} s/pair, {count} matches")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Match precision of a trained ELoFTR on fresh pairs from the training data engine.
+
+Draws pairs with a seed the training never uses (homography and depth sources, with and
+without stimulus), matches them at the training crop size and prints, per coarse
+threshold and mutual setting, the mean number of matches and the fraction within 3 px
+of the ground-truth flow (among matches whose image-0 pixel has ground truth). This is how the shipped model's default threshold was chosen
+(no evaluation set is involved).
+
+    python bench/synthetic_validation.py WEIGHTS.safetensors [--config configs/train/tiny.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("weights", type=Path)
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "train" / "tiny.json")
+    parser.add_argument("--pairs", type=int, default=24)
+    parser.add_argument("--seed", type=int, default=987654)
+    args = parser.parse_args()
+
+    import torch
+
+    from matchers.registry import create_matcher
+    from pretrain.config import load_config
+    from pretrain.data import PairFactory
+
+    torch.set_num_threads(1)
+    config = load_config(args.config, {"data": {"weights": {"homography": 0.7, "depth": 0.3}}})
+    factory = PairFactory(config.data, config.stimulus)
+    rng = np.random.default_rng(args.seed)
+    pairs = [factory(rng) for _ in range(args.pairs)]
+    crop = config.data.crop
+    for mutual in (False, True):
+        matcher = create_matcher(
+            "eloftr-tiny",
+            weights=str(args.weights),
+            resize_max=crop,
+            match_threshold=0.0,
+            mutual=mutual,
+            model={"npe": (crop, crop, crop, crop)},
+        )
+        found = [matcher.match(p.image0, p.image1) for p, _ in pairs]
+        for threshold in (0.01, 0.02, 0.05, 0.1, 0.2, 0.3):
+            counts, precisions = [], []
+            for (pair, _), matches in zip(pairs, found, strict=True):
+                kept = matches.above(threshold)
+                counts.append(len(kept))
+                if len(kept):
+                    pixel = np.round(kept.kpts0).astype(int)
+                    truth = pair.flow0[pixel[:, 1], pixel[:, 0]]
+                    known = np.isfinite(truth).all(1)  # matches where the GT is defined
+                    if known.any():
+                        error = np.linalg.norm(truth[known] - kept.kpts1[known], axis=1)
+                        precisions.append(np.mean(error < 3.0))
+            print(
+                f"mutual {mutual!s:5s} threshold {threshold:.2f}: {np.mean(counts):7.1f} "
+                f"matches/pair, precision@3px {np.mean(precisions) if precisions else 0:.3f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
