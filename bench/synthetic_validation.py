@@ -3,8 +3,8 @@
 Draws pairs with a seed the training never uses (homography and depth sources, with and
 without stimulus), matches them at the training crop size and prints, per coarse
 threshold and mutual setting, the mean number of matches and the fraction within 3 px
-of the ground-truth flow (among matches whose image-0 pixel has ground truth). This is how the shipped model's default threshold was chosen
-(no evaluation set is involved).
+of the ground-truth flow (among matches whose image-0 pixel has ground truth). This is
+how the shipped model's default threshold was chosen (no evaluation set is involved).
 
     python bench/synthetic_validation.py WEIGHTS.safetensors [--config configs/train/tiny.json]
 """
