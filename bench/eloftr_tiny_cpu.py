@@ -3,7 +3,8 @@
 Times ``create_matcher("eloftr-tiny").match`` (grey conversion, resize to 640, padding,
 network, mapping back) on graf1 / graf3 resized to 640x480 (a synthetic textured pair
 when the data is absent), median over repeats after one warm-up, for each thread count;
-SIFT on the same pair for scale. Prints the figures; never a pass/fail.
+with bf16 autocast too, and SIFT on the same pair for scale, with the load average (the
+machines are shared). Prints the figures; never a pass/fail.
 
     python bench/eloftr_tiny_cpu.py [--threads 1 2] [--repeats 5]
 """
@@ -11,6 +12,7 @@ SIFT on the same pair for scale. Prints the figures; never a pass/fail.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from pathlib import Path
@@ -60,9 +62,15 @@ def main() -> None:
     )
     for threads in args.threads:
         torch.set_num_threads(threads)
-        for name in ("eloftr-tiny", "sift"):
-            median, count = seconds_per_pair(create_matcher(name), pair, args.repeats)
-            print(f"  {name:12s} {threads} thread(s): {median:.3f} s/pair, {count} matches")
+        for label, name, options in (
+            ("eloftr-tiny", "eloftr-tiny", {}),
+            ("  + bf16", "eloftr-tiny", {"bf16": True}),
+            ("sift", "sift", {}),
+        ):
+            matcher = create_matcher(name, **options)
+            median, count = seconds_per_pair(matcher, pair, args.repeats)
+            print(f"  {label:12s} {threads} thread(s): {median:.3f} s/pair, {count} matches")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ of the ground-truth flow (among matches whose image-0 pixel has ground truth). T
 how the shipped model's default threshold was chosen (no evaluation set is involved).
 
     python bench/synthetic_validation.py WEIGHTS.safetensors [--config configs/train/tiny.json]
+                                         [--pairs 24] [--stimulus 1.0]
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "train" / "tiny.json")
     parser.add_argument("--pairs", type=int, default=24)
     parser.add_argument("--seed", type=int, default=987654)
+    parser.add_argument(
+        "--stimulus", type=float, help="stimulus probability (default: the config's)"
+    )
     args = parser.parse_args()
 
     import torch
@@ -34,7 +38,10 @@ def main() -> None:
     from pretrain.data import PairFactory
 
     torch.set_num_threads(1)
-    config = load_config(args.config, {"data": {"weights": {"homography": 0.7, "depth": 0.3}}})
+    overrides: dict = {"data": {"weights": {"homography": 0.7, "depth": 0.3}}}
+    if args.stimulus is not None:
+        overrides["stimulus"] = {"probability": args.stimulus}
+    config = load_config(args.config, overrides)
     factory = PairFactory(config.data, config.stimulus)
     rng = np.random.default_rng(args.seed)
     pairs = [factory(rng) for _ in range(args.pairs)]
@@ -44,7 +51,7 @@ def main() -> None:
             "eloftr-tiny",
             weights=str(args.weights),
             resize_max=crop,
-            match_threshold=0.0,
+            match_threshold=0.01,  # the lowest threshold listed below
             mutual=mutual,
             model={"npe": (crop, crop, crop, crop)},
         )
