@@ -312,8 +312,9 @@ class ELoFTR(nn.Module):
             mutual: keep only mutual nearest neighbours of the coarse matrix.
 
         Returns:
-            conf_matrix (1, L0, L1); b_ids, i_ids, j_ids (M,); mkpts0_c, mkpts1_c,
-            stage1_mkpts0, stage1_mkpts1, subpix_offset, mkpts0_f, mkpts1_f (M, 2); mconf (M,).
+            conf_matrix (1, L0, L1); conf_matrix_f (M, 64, 64); b_ids, i_ids, j_ids (M,);
+            mkpts0_c, mkpts1_c, stage1_mkpts0, stage1_mkpts1, subpix_offset, mkpts0_f,
+            mkpts1_f (M, 2); mconf (M,).
         """
         for image in (image0, image1):
             if (
