@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
 
 from .types import Matches
+
+Progress = Callable[[float, str], None]  # progress(fraction done, what runs now)
 
 COMMON_CONF: Mapping[str, Any] = {
     "resize_max": 1600,  # longest edge of the copy the model sees (None: native resolution)
@@ -46,17 +48,24 @@ class Matcher(ABC):
         copy.conf = merge_conf(self.conf, overrides)
         return copy
 
-    def match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
+    def match(
+        self, image0: np.ndarray, image1: np.ndarray, progress: Progress | None = None
+    ) -> Matches:
         """Match two images.
 
         Args:
             image0: (H0, W0, 3) uint8 RGB or (H0, W0) uint8 grey, the source image.
             image1: (H1, W1, 3) uint8 RGB or (H1, W1) uint8 grey, the target image.
+            progress: told how far the run is by matchers whose run is long (dense ones).
 
         Returns:
             Matches in original pixels of each image, most confident first.
         """
-        matches = self._match(image0, image1)
+        matches = (
+            self._match(image0, image1)
+            if progress is None
+            else self._match_reporting(image0, image1, progress)
+        )
         return matches.above(self.conf["match_threshold"]).strongest(self.conf["max_matches"])
 
     def match_pairs(
@@ -74,3 +83,7 @@ class Matcher(ABC):
     @abstractmethod
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         """Matches in original pixels of the two images, in any order."""
+
+    def _match_reporting(self, image0: np.ndarray, image1: np.ndarray, progress: Progress):
+        """``_match`` calling ``progress`` as it advances; long-running matchers override it."""
+        return self._match(image0, image1)

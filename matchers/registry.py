@@ -27,7 +27,10 @@ class MatcherInfo:
         target: "module:Class" of the implementation, imported on first use.
         overrides: options that define this entry on top of the class defaults.
         description: one line for the docs and the UI.
-        weights: "module:ATTRIBUTE" of its ``WeightsSpec`` when it needs a checkpoint.
+        weights: "module:ATTRIBUTE" of its ``WeightsSpec`` (or ``WeightsBundle``) when it
+            needs checkpoint files.
+        cpu_seconds: typical time per pair on a 2-core CPU when it is long (the app warns
+            before such a run); None for matchers that take about a second or less.
     """
 
     name: str
@@ -37,6 +40,7 @@ class MatcherInfo:
     description: str
     overrides: Mapping[str, Any] = field(default_factory=dict)
     weights: str | None = None
+    cpu_seconds: float | None = None
 
     @property
     def needs_weights(self) -> bool:
@@ -109,6 +113,16 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
         weights="matchers.eloftr:WEIGHTS",
         description="The paper's EfficientLoFTR after MatchAnything pre-training (official "
         "checkpoint).",
+    ),
+    MatcherInfo(
+        name="matchanything-roma",
+        display_name="MatchAnything-ROMA",
+        kind="dense",
+        target="matchers.roma.matcher:RomaMatcher",
+        weights="matchers.roma.matcher:WEIGHTS",
+        cpu_seconds=75.0,
+        description="The paper's RoMa (DINOv2 + VGG19, dense warp and certainty) after "
+        "MatchAnything pre-training (official checkpoint + DINOv2 ViT-L/14); slow on a CPU.",
     ),
 )
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import pickle
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +72,43 @@ class WeightsSpec:
         return True
 
 
+@dataclass(frozen=True)
+class WeightsBundle:
+    """The files of a model that needs several (a checkpoint and a backbone); each is
+    found on its own and a missing one is named separately in the error.
+
+    Attributes:
+        model: the model's display name, for messages.
+        specs: one ``WeightsSpec`` per file.
+    """
+
+    model: str
+    specs: tuple[WeightsSpec, ...]
+
+    def locate(self, explicit: Sequence[str | Path | None] | None = None) -> tuple[Path, ...]:
+        """One path per spec (explicit paths in spec order, then environment, cache), or a
+        WeightsError listing every missing file with where to put it."""
+        explicit = explicit or [None] * len(self.specs)
+        found, missing = [], []
+        for spec, path in zip(self.specs, explicit, strict=True):
+            try:
+                found.append(spec.locate(path))
+            except WeightsError as error:
+                missing.append(str(error))
+        if missing:
+            names = " and ".join(spec.filename for spec in self.specs)
+            listed = " ".join(f"({i}) {text}" for i, text in enumerate(missing, 1))
+            raise WeightsError(f"{self.model} needs {names}; missing: {listed}")
+        return tuple(found)
+
+    def available(self) -> bool:
+        try:
+            self.locate()
+        except WeightsError:
+            return False
+        return True
+
+
 def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     """Tensors of a checkpoint file: a plain or Lightning (``state_dict``) torch file,
     or safetensors. Pickled Python objects other than tensors are refused."""
@@ -109,9 +146,11 @@ def load_strict(
     state_dict: Mapping[str, torch.Tensor],
     rename: Callable[[str], str],
     source: str,
+    assign: bool = False,
 ) -> None:
     """Rename every key, cast to the module's dtypes and load with strict=True; a
-    mismatch lists the missing, unexpected and wrongly shaped keys."""
+    mismatch lists the missing, unexpected and wrongly shaped keys. ``assign`` adopts the
+    tensors instead of copying them (for a module built on the meta device)."""
     renamed = {rename(key): value for key, value in state_dict.items()}
     expected = module.state_dict()
     missing = sorted(set(expected) - set(renamed))
@@ -136,7 +175,9 @@ def load_strict(
             + "; ".join(p for p in problems if p)
             + ". Is it the right checkpoint for this model?"
         )
-    module.load_state_dict({k: v.to(expected[k].dtype) for k, v in renamed.items()}, strict=True)
+    module.load_state_dict(
+        {k: v.to(expected[k].dtype) for k, v in renamed.items()}, strict=True, assign=assign
+    )
 
 
 def strip_prefix(prefix: str) -> Callable[[str], str]:

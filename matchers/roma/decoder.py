@@ -117,23 +117,54 @@ def classes_to_flow(logits: torch.Tensor) -> torch.Tensor:
     return flow.permute(0, 3, 1, 2)
 
 
+def _corner(flow: torch.Tensor, height: int, width: int):
+    """Flow (B, 2, h, w) -> top-left integer pixel (x0, y0) and fractions (fx, fy), each
+    (B, h * w), of its bilinear cell in a height x width map (``align_corners=False``)."""
+    x = ((flow[:, 0] + 1) * width - 1) / 2
+    y = ((flow[:, 1] + 1) * height - 1) / 2
+    x0, y0 = x.floor(), y.floor()
+    return x0.flatten(1).long(), y0.flatten(1).long(), (x - x0).flatten(1), (y - y0).flatten(1)
+
+
+def _gather(rows: torch.Tensor, x: torch.Tensor, y: torch.Tensor, height: int, width: int):
+    """rows (B * H * W, C) of a channel-last map, integer pixels x, y (B, N) -> (B, N, C)
+    and a validity mask (B, N); pixels outside the map read as zeros."""
+    b, n = x.shape
+    valid = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    base = torch.arange(b, device=x.device)[:, None] * (height * width)
+    index = base + y.clamp(0, height - 1) * width + x.clamp(0, width - 1)
+    return rows.index_select(0, index.reshape(-1)).reshape(b, n, -1), valid
+
+
+def _rows(feature: torch.Tensor) -> torch.Tensor:
+    return feature.permute(0, 2, 3, 1).reshape(-1, feature.shape[1])
+
+
 def local_correlation(
     feat0: torch.Tensor, feat1: torch.Tensor, flow: torch.Tensor, radius: int
 ) -> torch.Tensor:
-    """(B, (2r+1)^2, h, w): feat0 . feat1 / sqrt(C), feat1 sampled bilinearly (zero
-    outside) on a (2r+1)^2 grid one pixel apart around each flow target, row offsets
-    outer. One offset at a time, so memory stays at one (B, C, h, w) sample."""
+    """(B, (2r+1)^2, h, w): feat0 . feat1 / sqrt(C) with feat1 (the same size) sampled
+    bilinearly, zero outside, on a (2r+1)^2 grid one pixel apart around each flow target,
+    row offsets outer (the official local correlation).
+
+    The grid's points share their bilinear fractions, so the dot products are taken once
+    with the (2r+2)^2 integer pixels around the target and blended: 1.6-4x fewer products
+    than sampling each point, and one (B, h * w, C) gather in memory at a time."""
     b, c, h, w = feat0.shape
-    target = flow.permute(0, 2, 3, 1)
-    steps = torch.arange(-radius, radius + 1, device=flow.device, dtype=flow.dtype)
-    scaled0 = feat0 / math.sqrt(c)
-    out = []
-    for dy in steps * (2 / h):
-        for dx in steps * (2 / w):
-            shifted = target + torch.stack([dx, dy])
-            sample = F.grid_sample(feat1, shifted, mode="bilinear", align_corners=False)
-            out.append((scaled0 * sample).sum(dim=1))
-    return torch.stack(out, dim=1)
+    query = _rows(feat0).reshape(b, h * w, c) / math.sqrt(c)
+    rows = _rows(feat1)
+    x0, y0, fx, fy = _corner(flow, h, w)
+    span = range(-radius, radius + 2)
+    dots = torch.empty(b, h * w, len(span), len(span), dtype=feat0.dtype, device=feat0.device)
+    for i, dy in enumerate(span):
+        for j, dx in enumerate(span):
+            values, valid = _gather(rows, x0 + dx, y0 + dy, h, w)
+            dots[:, :, i, j] = torch.linalg.vecdot(query, values) * valid
+    fx, fy = fx[..., None, None], fy[..., None, None]
+    top = (1 - fx) * dots[:, :, :-1, :-1] + fx * dots[:, :, :-1, 1:]
+    bottom = (1 - fx) * dots[:, :, 1:, :-1] + fx * dots[:, :, 1:, 1:]
+    corr = (1 - fy) * top + fy * bottom
+    return corr.reshape(b, h, w, -1).permute(0, 3, 1, 2)
 
 
 def _block(dim: int, kernel: int) -> nn.Sequential:
@@ -190,9 +221,7 @@ class Decoder(nn.Module):
         refiners = {16: (128, 7), 8: (64, 3), 4: (32, 2), 2: (16, 0), 1: (6, 0)}
         self.conv_refiner = nn.ModuleDict(
             {
-                str(s): ConvRefiner(
-                    2 * widths[s][1] + emb + (2 * r + 1) ** 2 * (r > 0), emb, r
-                )
+                str(s): ConvRefiner(2 * widths[s][1] + emb + (2 * r + 1) ** 2 * (r > 0), emb, r)
                 for s, (emb, r) in refiners.items()
             }
         )

@@ -9,6 +9,7 @@ Pure: tensors in, new tensors out. Coordinates are normalised (x, y) with
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import pairwise
 from typing import Any
 
 import torch
@@ -66,7 +67,7 @@ class RomaNetwork(nn.Module):
         after loading weights) and store convolutions channels-last for oneDNN."""
         for container in self.modules():
             children = list(container.named_children())
-            for (_, conv), (name, norm) in zip(children, children[1:]):
+            for (_, conv), (name, norm) in pairwise(children):
                 if isinstance(conv, nn.Conv2d) and isinstance(norm, nn.BatchNorm2d):
                     scale = norm.weight / (norm.running_var + norm.eps).sqrt()
                     bias = conv.bias if conv.bias is not None else torch.zeros_like(scale)
