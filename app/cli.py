@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
@@ -251,21 +252,43 @@ def run_match(args) -> int:
         f"({image1.format}, {image1.original.dtype})"
     )
     matcher = create_matcher(args.matcher, **_matcher_overrides(args))
-    print(f"matching with {REGISTRY[args.matcher].display_name} ...", flush=True)
-    outcome = match_pair(
-        image0,
-        image1,
-        matcher,
-        args.matcher,
-        _estimator(args, args.model),
-        args.intrinsics0,
-        args.intrinsics1,
-    )
+    info = REGISTRY[args.matcher]
+    expected = f" (about {info.cpu_seconds:.0f} s per pair on a CPU)" if info.cpu_seconds else ""
+    print(f"matching with {info.display_name}{expected} ...", flush=True)
+    with _progress_bar(enabled=info.cpu_seconds is not None) as progress:
+        outcome = match_pair(
+            image0,
+            image1,
+            matcher,
+            args.matcher,
+            _estimator(args, args.model),
+            args.intrinsics0,
+            args.intrinsics1,
+            progress,
+        )
     print(summary_line(outcome))
     out = args.out or Path("matchanything_output") / f"{args.image0.stem}__{args.image1.stem}"
     written = write_exports(outcome, out)
     print(f"wrote {len(written)} files to {out}: {', '.join(p.name for p in written)}")
     return 0
+
+
+@contextlib.contextmanager
+def _progress_bar(enabled: bool):
+    """A stage progress bar on stderr for long runs (a ``progress(fraction, stage)``
+    callable), or None."""
+    if not enabled:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=100, unit="%", file=sys.stderr, leave=False) as bar:
+
+        def progress(fraction: float, stage: str) -> None:
+            bar.set_postfix_str(stage, refresh=False)
+            bar.update(round(100 * fraction) - bar.n)
+
+        yield progress
 
 
 def run_eval(args) -> int:

@@ -10,7 +10,7 @@ from functools import cached_property
 import numpy as np
 
 from matchers import render
-from matchers.base import Matcher
+from matchers.base import Matcher, Progress
 from matchers.geometry import (
     PLANAR_MODELS,
     EstimatorOptions,
@@ -72,10 +72,12 @@ def match_pair(
     options: EstimatorOptions,
     K0: np.ndarray | None = None,
     K1: np.ndarray | None = None,
+    progress: Progress | None = None,
 ) -> PairOutcome:
-    """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E)."""
+    """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E);
+    ``progress(fraction, stage)`` hears from matchers that report their stages."""
     start = time.perf_counter()
-    matches = matcher.match(image0.rgb, image1.rgb)
+    matches = matcher.match(image0.rgb, image1.rgb, progress)
     match_seconds = time.perf_counter() - start
     return _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1)
 
@@ -119,7 +121,8 @@ def summary_line(outcome: PairOutcome) -> str:
         else f"no {geometry.model}: {geometry.reason}"
     )
     return (
-        f"{len(outcome.matches)} matches ({outcome.matcher}, {outcome.match_seconds:.2f} s), "
+        f"{len(outcome.matches)} matches ({outcome.matcher}, {outcome.match_seconds:.2f} s per "
+        "pair), "
         f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms)"
     )
 

@@ -104,7 +104,11 @@ def build_demo(
     ):
         progress(0.05, desc="Loading images")
         image0, image1 = load(path0, "0"), load(path1, "1")
-        progress(0.15, desc=f"Matching with {REGISTRY[matcher].display_name}")
+        info = REGISTRY[matcher]
+        slow = views.slow_warning(info)
+        if slow:
+            gr.Warning(slow)
+        progress(0.15, desc=f"Matching with {info.display_name}")
         built = cache.get(
             matcher,
             resize_max=int(resize),
@@ -112,7 +116,12 @@ def build_demo(
             max_matches=int(max_matches) or None,
         )
         outcome = match_pair(
-            image0, image1, built, matcher, EstimatorOptions(model, method, float(threshold))
+            image0,
+            image1,
+            built,
+            matcher,
+            EstimatorOptions(model, method, float(threshold)),
+            progress=lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage),
         )
         progress(0.85, desc="Rendering")
         return render(outcome, inliers_only, fusion_mode, alpha, tile)
@@ -146,9 +155,7 @@ def build_demo(
     def on_matcher(name):
         info = REGISTRY[name]
         conf = info.default_conf()
-        missing = info.missing_weights()
-        note = f"⚠ {missing}" if missing else f"{info.description}"
-        return note, conf["resize_max"], conf["match_threshold"]
+        return views.matcher_note(info), conf["resize_max"], conf["match_threshold"]
 
     def show_certainty(outcome):
         return gr.Image(visible=outcome is not None and outcome.matches.is_dense)

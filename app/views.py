@@ -55,6 +55,26 @@ def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
     return render.with_legend(overlay, render.legend_colorbar(overlay.shape[1], "certainty"))
 
 
+def slow_warning(info) -> str | None:
+    """The warning shown before a run of a matcher that is slow on a CPU, else None."""
+    if not info.cpu_seconds:
+        return None
+    return (
+        f"{info.display_name} takes about {info.cpu_seconds:.0f} s per pair on a CPU "
+        "(measured with 2 threads); progress is shown while it runs."
+    )
+
+
+def matcher_note(info) -> str:
+    """What the UI says under the matcher choice: missing weights, else the description
+    and, for slow matchers, their CPU cost."""
+    missing = info.missing_weights()
+    if missing:
+        return f"⚠ {missing}"
+    slow = slow_warning(info)
+    return info.description + (f"\n\n⏱ {slow}" if slow else "")
+
+
 def info_markdown(outcome: PairOutcome) -> str:
     """Counts, timings and the fit's outcome, for the results panel."""
     geometry, image0, image1 = outcome.geometry, outcome.image0, outcome.image1

@@ -360,3 +360,85 @@ def test_swapped_files_list_the_mismatch(files):
     checkpoint, backbone = files
     with pytest.raises(WeightsError, match="does not fit ModuleDict: .* missing .* unexpected"):
         build_network(str(backbone), str(checkpoint), REDUCED)
+
+
+# The app and the CLI: a warning before the long run, progress, the certainty heat map.
+
+
+def test_slow_matchers_are_announced():
+    from app import views
+
+    roma, sift = REGISTRY["matchanything-roma"], REGISTRY["sift"]
+    assert roma.kind == "dense" and roma.cpu_seconds > 10
+    assert "s per pair on a CPU" in views.slow_warning(roma)
+    assert views.slow_warning(sift) is None and views.matcher_note(sift) == sift.description
+
+
+@pytest.fixture(scope="module")
+def pair_files(io, tmp_path_factory):
+    from PIL import Image
+
+    folder = tmp_path_factory.mktemp("roma_pair")
+    paths = []
+    for i in (0, 1):
+        rgb = (io[f"input.image{i}_rgb"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        paths.append(folder / f"graf{i}.png")
+        Image.fromarray(rgb).save(paths[-1])
+    return paths
+
+
+def test_pipeline_reports_progress_and_shows_certainty(files, pair_files):
+    from app import views
+    from app.pipeline import match_pair
+    from matchers.geometry import EstimatorOptions
+    from matchers.imageio import load_image
+
+    matcher = RomaMatcher(weights=str(files[0]), dinov2_weights=str(files[1]), network=REDUCED)
+    images = [load_image(path) for path in pair_files]
+    stages = []
+    outcome = match_pair(
+        *images,
+        matcher,
+        "matchanything-roma",
+        EstimatorOptions("homography"),
+        progress=lambda fraction, stage: stages.append((fraction, stage)),
+    )
+    assert [f for f, _ in stages] == sorted(f for f, _ in stages) and stages[-1][0] == 1.0
+    assert any("DINOv2" in stage for _, stage in stages)
+    assert outcome.matches.is_dense and len(outcome.matches) > 1000
+    heat = views.certainty_view(outcome)
+    assert heat.shape[1] == 128 and heat.shape[0] > 96  # overlay + colour bar
+
+
+def test_cli_prints_the_expected_and_the_measured_time_per_pair(files, pair_files, tmp_path):
+    from app.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "match",
+            *map(str, pair_files),
+            "--matcher",
+            "matchanything-roma",
+            "--set",
+            f"weights={files[0]}",
+            "--set",
+            f"dinov2_weights={files[1]}",
+            "--set",
+            f"network={json.dumps(REDUCED)}",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"},
+    )
+    assert result.returncode == 0, result.stderr
+    assert "about 75 s per pair on a CPU" in result.stdout
+    assert " s per pair)" in result.stdout and "matches (matchanything-roma" in result.stdout
+    assert (tmp_path / "matches.csv").exists()
+    assert main(["list"]) == 0

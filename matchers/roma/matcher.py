@@ -122,7 +122,7 @@ class RomaMatcher(Matcher):
             resize_longest_edge(as_rgb(image), self.conf["resize_max"]).image
             for image in (image0, image1)
         ]
-        tensors = [torch.from_numpy(c).permute(2, 0, 1).float() / 255 for c in copies]
+        tensors = [torch.from_numpy(c.astype(np.float32) / 255).permute(2, 0, 1) for c in copies]
         with (
             torch.inference_mode(),
             torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
