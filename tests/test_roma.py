@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from scipy.stats import ks_2samp
 
 from matchers.registry import REGISTRY
-from matchers.roma.decoder import classes_to_flow
+from matchers.roma.decoder import classes_to_flow, local_correlation
 from matchers.roma.matcher import (
     WEIGHTS,
     RomaMatcher,
@@ -155,6 +155,25 @@ def test_refiner_matches_the_reference(network, io, step, scale):
         delta_flow, delta_certainty = refiner(x, y, flow, factor)
     assert_close(delta_flow, io[f"{prefix}.out_delta_flow"])
     assert_close(delta_certainty, io[f"{prefix}.out_delta_certainty"])
+
+
+@pytest.mark.parametrize("radius", [0, 2, 7])
+def test_local_correlation_equals_sampling_every_grid_point(radius):
+    """Against grid_sample at each of the (2r+1)^2 points, with targets inside, on the
+    border and far outside the other image (those read zeros)."""
+    generator = torch.Generator().manual_seed(radius)
+    feat0, feat1 = torch.randn(2, 2, 16, 9, 12, generator=generator)
+    flow = torch.rand(2, 2, 9, 12, generator=generator) * 3 - 1.5
+    flow[0, :, 0, :4] = torch.tensor([-30.0, 40.0])[:, None]
+    expected = []
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            shifted = flow + torch.tensor([2 * dx / 12, 2 * dy / 9])[None, :, None, None]
+            sample = F.grid_sample(feat1, shifted.permute(0, 2, 3, 1), align_corners=False)
+            expected.append((feat0 * sample).sum(dim=1) / 4)  # sqrt(16)
+    torch.testing.assert_close(
+        local_correlation(feat0, feat1, flow, radius), torch.stack(expected, dim=1)
+    )
 
 
 def test_full_reduced_inference_matches_the_reference(network, io):

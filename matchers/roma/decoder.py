@@ -117,27 +117,7 @@ def classes_to_flow(logits: torch.Tensor) -> torch.Tensor:
     return flow.permute(0, 3, 1, 2)
 
 
-def _corner(flow: torch.Tensor, height: int, width: int):
-    """Flow (B, 2, h, w) -> top-left integer pixel (x0, y0) and fractions (fx, fy), each
-    (B, h * w), of its bilinear cell in a height x width map (``align_corners=False``)."""
-    x = ((flow[:, 0] + 1) * width - 1) / 2
-    y = ((flow[:, 1] + 1) * height - 1) / 2
-    x0, y0 = x.floor(), y.floor()
-    return x0.flatten(1).long(), y0.flatten(1).long(), (x - x0).flatten(1), (y - y0).flatten(1)
-
-
-def _gather(rows: torch.Tensor, x: torch.Tensor, y: torch.Tensor, height: int, width: int):
-    """rows (B * H * W, C) of a channel-last map, integer pixels x, y (B, N) -> (B, N, C)
-    and a validity mask (B, N); pixels outside the map read as zeros."""
-    b, n = x.shape
-    valid = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-    base = torch.arange(b, device=x.device)[:, None] * (height * width)
-    index = base + y.clamp(0, height - 1) * width + x.clamp(0, width - 1)
-    return rows.index_select(0, index.reshape(-1)).reshape(b, n, -1), valid
-
-
-def _rows(feature: torch.Tensor) -> torch.Tensor:
-    return feature.permute(0, 2, 3, 1).reshape(-1, feature.shape[1])
+GATHER_BYTES = 2**25  # rows of the other image gathered at once by the local correlation
 
 
 def local_correlation(
@@ -148,21 +128,33 @@ def local_correlation(
     row offsets outer (the official local correlation).
 
     The grid's points share their bilinear fractions, so the dot products are taken once
-    with the (2r+2)^2 integer pixels around the target and blended: 1.6-4x fewer products
-    than sampling each point, and one (B, h * w, C) gather in memory at a time."""
+    with the (2r+2)^2 integer pixels around each target (gathered from a zero-padded
+    channel-last copy, a bounded block at a time) and blended: fewer products than sampling
+    every point, and no (B, C, h, w, (2r+1)^2) tensor."""
     b, c, h, w = feat0.shape
-    query = _rows(feat0).reshape(b, h * w, c) / math.sqrt(c)
-    rows = _rows(feat1)
-    x0, y0, fx, fy = _corner(flow, h, w)
-    span = range(-radius, radius + 2)
-    dots = torch.empty(b, h * w, len(span), len(span), dtype=feat0.dtype, device=feat0.device)
-    for i, dy in enumerate(span):
-        for j, dx in enumerate(span):
-            values, valid = _gather(rows, x0 + dx, y0 + dy, h, w)
-            dots[:, :, i, j] = torch.linalg.vecdot(query, values) * valid
-    fx, fy = fx[..., None, None], fy[..., None, None]
-    top = (1 - fx) * dots[:, :, :-1, :-1] + fx * dots[:, :, :-1, 1:]
-    bottom = (1 - fx) * dots[:, :, 1:, :-1] + fx * dots[:, :, 1:, 1:]
+    pad = 2 * radius + 2  # a target far outside reads only this zero border
+    padded_h, padded_w = h + 2 * pad, w + 2 * pad
+    rows = F.pad(feat1, (pad, pad, pad, pad)).permute(0, 2, 3, 1).reshape(-1, c)
+    x = ((flow[:, 0] + 1) * w - 1) / 2  # pixel coordinates, align_corners=False
+    y = ((flow[:, 1] + 1) * h - 1) / 2
+    x0, y0 = x.floor(), y.floor()
+    fx, fy = (x - x0).reshape(-1, 1, 1), (y - y0).reshape(-1, 1, 1)
+    x0 = x0.nan_to_num(-pad).clamp(-radius - 2, w + radius).long()
+    y0 = y0.nan_to_num(-pad).clamp(-radius - 2, h + radius).long()
+    batch = torch.arange(b, device=flow.device)[:, None, None] * (padded_h * padded_w)
+    corner = (batch + (y0 + pad) * padded_w + x0 + pad).reshape(-1)
+    span = torch.arange(-radius, radius + 2, device=flow.device)
+    offsets = (span[:, None] * padded_w + span[None, :]).reshape(-1)
+    query = (feat0.permute(0, 2, 3, 1).reshape(-1, c) / math.sqrt(c))[:, :, None]
+    dots = torch.empty(len(corner), len(offsets), dtype=feat0.dtype, device=feat0.device)
+    step = max(1, GATHER_BYTES // (feat0.element_size() * len(offsets) * c))
+    for start in range(0, len(corner), step):
+        index = (corner[start : start + step, None] + offsets).reshape(-1)
+        values = rows.index_select(0, index).reshape(-1, len(offsets), c)
+        dots[start : start + step] = torch.bmm(values, query[start : start + step])[..., 0]
+    dots = dots.reshape(-1, len(span), len(span))
+    top = (1 - fx) * dots[:, :-1, :-1] + fx * dots[:, :-1, 1:]
+    bottom = (1 - fx) * dots[:, 1:, :-1] + fx * dots[:, 1:, 1:]
     corr = (1 - fy) * top + fy * bottom
     return corr.reshape(b, h, w, -1).permute(0, 3, 1, 2)
 
