@@ -24,6 +24,7 @@ import resource
 import statistics
 import time
 from pathlib import Path
+from queue import Empty
 
 import numpy as np
 
@@ -93,7 +94,13 @@ def measure(config: dict, threads: int, repeats: int) -> dict:
     queue = context.Queue()
     process = context.Process(target=_run, args=(config, threads, repeats, queue))
     process.start()
-    result = queue.get()
+    while True:
+        try:
+            result = queue.get(timeout=5)
+            break
+        except Empty:
+            if not process.is_alive():
+                raise RuntimeError(f"{config} failed (exit code {process.exitcode})") from None
     process.join()
     return result
 
@@ -108,8 +115,7 @@ def main() -> None:
     args = parser.parse_args()
     configs = {"fp32": {"bf16": False}, "bf16": {"bf16": True}}
     results = {
-        name: measure(configs[name], args.threads, args.repeats)
-        for name in args.configs.split(",")
+        name: measure(configs[name], args.threads, args.repeats) for name in args.configs.split(",")
     }
     print(
         f"MatchAnything-ROMA, 640x480 RGB pair -> 560 + 864 symmetric passes + sampling of "

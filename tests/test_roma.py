@@ -188,6 +188,17 @@ def test_full_reduced_inference_matches_the_reference(network, io):
     torch.testing.assert_close(out["certainty"], io["certainty"], atol=1e-4, rtol=0)
 
 
+def test_bf16_autocast_stays_close_to_float32(files, io):
+    """The GP stays in float32 (a bf16 kernel matrix is not positive definite)."""
+    network = build_network(*map(str, files), REDUCED)
+    with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16):
+        out = network(io["input.image0_rgb"], io["input.image1_rgb"])
+    error = (out["warp"].float() - io["warp"]).abs()
+    assert (
+        error.median() < 0.01 and (out["certainty"].float() - io["certainty"]).abs().median() < 0.05
+    )
+
+
 def match_rows(kpts0, kpts1):
     table = np.hstack([kpts0, kpts1]).astype(np.float64)
     return table[np.lexsort(table.T[::-1])]

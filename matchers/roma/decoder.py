@@ -55,7 +55,12 @@ class GP(nn.Module):
         return ((x @ y.transpose(1, 2) / (norms + 1e-6) - 1.0) / self.temperature).exp()
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """x (B, C, h0, w0), y (B, C, h1, w1) -> (B, dim, h0, w0)."""
+        """x (B, C, h0, w0), y (B, C, h1, w1) -> (B, dim, h0, w0). Always in float32 (the
+        kernel matrix of a reduced-precision autocast is not positive definite)."""
+        with torch.autocast(x.device.type, enabled=False):
+            return self._posterior(x, y)
+
+    def _posterior(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         b, _, h0, w0 = x.shape
         h1, w1 = y.shape[2:]
         basis = torch.cos(8 * math.pi * self.pos_conv(pixel_grid(h1, w1, y.device)[None]))

@@ -119,7 +119,7 @@ class RomaMatcher(Matcher):
         """Dense warp of the two copies, sampled matches, both mapped to original pixels;
         the A->B warp and its certainty resampled to image 0's pixel grid."""
         copies = [
-            resize_longest_edge(as_rgb(image), self.conf["resize_max"]).image
+            resize_longest_edge(np.ascontiguousarray(as_rgb(image)), self.conf["resize_max"]).image
             for image in (image0, image1)
         ]
         tensors = [torch.from_numpy(c.astype(np.float32) / 255).permute(2, 0, 1) for c in copies]
