@@ -50,6 +50,12 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process, all threads (stable when the machine is shared)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _run(config: dict, threads: int, repeats: int, queue) -> None:
     import torch
 
@@ -63,10 +69,10 @@ def _run(config: dict, threads: int, repeats: int, queue) -> None:
     image0, image1 = (
         torch.from_numpy(im.astype(np.float32) / 255).permute(2, 0, 1) for im in test_pair()
     )
-    totals, samplings = [], []
+    totals, samplings, cpu = [], [], []
     with torch.inference_mode():
         for index in range(repeats + 1):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), _cpu_s()
             with torch.autocast("cpu", torch.bfloat16, enabled=config["bf16"]):
                 out = network(image0, image1)
             sampled = time.perf_counter()
@@ -77,10 +83,12 @@ def _run(config: dict, threads: int, repeats: int, queue) -> None:
             if index:  # the first run warms up
                 totals.append(time.perf_counter() - start)
                 samplings.append(time.perf_counter() - sampled)
+                cpu.append(_cpu_s() - start_cpu)
     queue.put(
         {
             "median_s": statistics.median(totals),
             "runs_s": totals,
+            "cpu_s": statistics.median(cpu),
             "sampling_s": statistics.median(samplings),
             "peak_mb": _rss_mb(),
             "built_mb": built,
@@ -137,7 +145,11 @@ def main() -> None:
         )
     for name, r in results.items():
         runs = ", ".join(f"{t:.1f}" for t in r["runs_s"])
-        print(f"ours, {name}: runs {runs} s; {r['matches']} matches sampled")
+        print(
+            f"ours, {name}: runs {runs} s; {r['cpu_s']:.1f} CPU s per pair over all threads "
+            f"(= {r['cpu_s'] / args.threads:.1f} s on {args.threads} idle cores); "
+            f"{r['matches']} matches sampled"
+        )
 
 
 if __name__ == "__main__":
