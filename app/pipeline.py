@@ -121,8 +121,8 @@ def summary_line(outcome: PairOutcome) -> str:
         else f"no {geometry.model}: {geometry.reason}"
     )
     return (
-        f"{len(outcome.matches)} matches ({outcome.matcher}, {outcome.match_seconds:.2f} s per "
-        "pair), "
+        f"{len(outcome.matches)} matches ({outcome.matcher}, "
+        f"{outcome.match_seconds:.2f} s per pair), "
         f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms)"
     )
 
