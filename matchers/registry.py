@@ -120,7 +120,7 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
         kind="dense",
         target="matchers.roma.matcher:RomaMatcher",
         weights="matchers.roma.matcher:WEIGHTS",
-        cpu_seconds=75.0,
+        cpu_seconds=45.0,
         description="The paper's RoMa (DINOv2 + VGG19, dense warp and certainty) after "
         "MatchAnything pre-training (official checkpoint + DINOv2 ViT-L/14); slow on a CPU.",
     ),

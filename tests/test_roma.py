@@ -468,7 +468,7 @@ def test_cli_prints_the_expected_and_the_measured_time_per_pair(files, pair_file
         env={**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"},
     )
     assert result.returncode == 0, result.stderr
-    assert "about 75 s per pair on a CPU" in result.stdout
+    assert "about 45 s per pair on a CPU" in result.stdout
     assert " s per pair)" in result.stdout and "matches (matchanything-roma" in result.stdout
     assert (tmp_path / "matches.csv").exists()
     assert main(["list"]) == 0
