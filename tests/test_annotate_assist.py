@@ -3,6 +3,7 @@ spread suggestions and the comparison of two annotators."""
 
 import numpy as np
 import pytest
+from helpers import textured_image
 
 from annotate.assist import (
     compare_annotators,
@@ -14,7 +15,6 @@ from annotate.assist import (
 )
 from matchers.geometry import warp_image, warp_points
 from matchers.types import Matches
-from tests.helpers import textured_image
 
 H = np.array([[0.9, -0.15, 25.0], [0.12, 1.05, -8.0], [0, 0, 1]])  # an affine H_0to1
 

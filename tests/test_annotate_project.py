@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_pair
 
 from annotate import formats, project
 from annotate.evaluate import project_dataset
@@ -12,7 +13,6 @@ from annotate.store import LandmarkStore, StoreError
 from evaluation.datasets import load_birl
 from evaluation.runner import evaluate
 from matchers.registry import create_matcher
-from tests.helpers import write_pair
 
 
 @pytest.fixture
