@@ -65,11 +65,16 @@ class WeightsSpec:
         )
 
     def available(self) -> bool:
-        try:
-            self.locate()
-        except WeightsError:
-            return False
-        return True
+        return _locates(self)
+
+
+def _locates(weights: WeightsSpec | WeightsBundle) -> bool:
+    """Whether every file of ``weights`` is where ``locate`` looks."""
+    try:
+        weights.locate()
+    except WeightsError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -102,11 +107,7 @@ class WeightsBundle:
         return tuple(found)
 
     def available(self) -> bool:
-        try:
-            self.locate()
-        except WeightsError:
-            return False
-        return True
+        return _locates(self)
 
 
 def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
