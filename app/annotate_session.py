@@ -9,7 +9,6 @@ the matcher's suggestions and the zoom of each view.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -42,7 +41,6 @@ class Pending:
 
 @dataclass
 class AnnotateSession:
-    database: Path
     project: str | None = None
     pair_id: int | None = None
     rgb: tuple = (None, None)  # (image 0, image 1) as RGB uint8
@@ -54,9 +52,6 @@ class AnnotateSession:
     selected: int | None = None  # landmark id
     suggestions: list = field(default_factory=list)  # rows x0, y0, x1, y1, confidence
     qa_model: str = "affine"
-
-    def store(self) -> LandmarkStore:
-        return LandmarkStore(self.database)
 
     # Pair ---------------------------------------------------------------------
 

@@ -14,7 +14,7 @@ import gradio as gr
 
 from annotate import project
 from annotate.assist import ASSIST_MODELS
-from annotate.store import LandmarkStore, StoreError
+from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
 from .annotate_session import QA_COLUMNS, AnnotateSession
@@ -68,14 +68,10 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def edit(action):
         """A handler that runs ``action(session, store, *args)`` -> message, then redraws."""
 
-        @user_errors
+        @user_errors  # a refused edit (StoreError) becomes its message in the page
         def handler(session, *args):
             with LandmarkStore(database) as store:
-                try:
-                    message = action(session, store, *args)
-                except StoreError as error:
-                    raise gr.Error(str(error)) from error
-                return shown(session, message, store)
+                return shown(session, action(session, store, *args), store)
 
         return handler
 
@@ -182,7 +178,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             return [str(p) for p in project.export_pair(store, session.pair_id, folder, fmt)]
 
     with gr.Tab("Annotate") as tab:
-        session = gr.State(AnnotateSession(database))
+        session = gr.State(AnnotateSession())
         with gr.Row():
             annotator = gr.Textbox(
                 label="Annotator (your login name when the app has a login)",

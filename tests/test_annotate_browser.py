@@ -36,6 +36,11 @@ def click_image(page, element_id: str, u: float, v: float) -> None:
     """Click the centre of pixel (u, v) of the image shown in ``element_id``."""
     image = page.locator(f"#{element_id} img").first
     image.wait_for()
+    page.wait_for_function(  # a redraw swaps the source: wait until it is decoded
+        "id => { const i = document.querySelector(`#${id} img`); "
+        "return i && i.complete && i.naturalWidth > 0; }",
+        arg=element_id,
+    )
     width, height = image.evaluate("i => [i.naturalWidth, i.naturalHeight]")
     box = image.bounding_box()
     scale = min(box["width"] / width, box["height"] / height)  # object-fit: contain

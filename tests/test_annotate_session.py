@@ -22,7 +22,7 @@ def opened(tmp_path):
     pair = store.add_pair(
         "p", "a-b", project.import_image(store, path0), project.import_image(store, path1)
     )
-    session = AnnotateSession(store.path)
+    session = AnnotateSession()
     session.open_pair(store, pair)
     yield session, store, pair
     store.close()
