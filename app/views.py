@@ -107,10 +107,7 @@ def nonrigid_line(outcome: PairOutcome) -> str:
     if registration is None:
         return "Non-rigid warp: needs a successful affine fit."
     if registration.forward is None:
-        return (
-            f"Non-rigid warp: only {registration.matches_used} matches near the affine; "
-            "the warp stays affine."
-        )
+        return f"Non-rigid warp: {registration.reason}; the warp stays affine."
     return f"Non-rigid warp: B-spline fitted to {registration.matches_used} matches."
 
 

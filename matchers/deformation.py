@@ -5,9 +5,10 @@ The deformation is a displacement field on a regular grid of control points; its
 coefficients minimise the squared residuals of the matches plus a bending penalty
 (second differences of the coefficients) and a small shrinkage, reweighted with Huber
 weights so that the few outliers an affine inlier test lets through lose their pull.
-Two fields are fitted: forward (image-0 points -> image 1) for transferring landmarks,
-backward (image-1 grid -> image 0) for resampling image 0 onto image 1's pixels. Image 0
-is the moving image.
+The deformation is kept only when it predicts held-out matches better than the affine
+(k-fold cross-validation). Two fields are fitted: forward (image-0 points -> image 1) for
+transferring landmarks, backward (image-1 grid -> image 0) for resampling image 0 onto
+image 1's pixels. Image 0 is the moving image.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class BSplineOptions:
     huber: float = 3.0  # px; residuals above it are down-weighted
     iterations: int = 5  # reweighting rounds
     min_matches: int = 30  # fewer matches near the affine leave it alone
+    folds: int = 5  # cross-validation: the deformation must predict held-out matches better
 
 
 class BSplineField:
@@ -147,6 +149,7 @@ class NonRigid:
     forward: BSplineField | None  # over image 0: p0 -> residual to image 1
     backward: BSplineField | None  # over image 1: p1 -> residual to image 0
     matches_used: int
+    reason: str = ""  # why the warp stayed affine (empty when the fields are fitted)
 
     def transform_points(self, points0: np.ndarray) -> np.ndarray:
         """Image-0 points in image-1 pixels."""
@@ -191,10 +194,34 @@ def register_nonrigid(
     kpts0, kpts1 = np.asarray(kpts0, np.float64), np.asarray(kpts1, np.float64)
     residual = np.linalg.norm(warp_points(kpts0, affine.matrix) - kpts1, axis=1)
     near = residual < options.inlier_factor * estimator.threshold
-    if near.sum() < options.min_matches:
-        return NonRigid(affine.matrix, None, None, int(near.sum()))
+    used = int(near.sum())
+    if used < options.min_matches:
+        reason = f"only {used} matches near the affine (a deformation needs {options.min_matches})"
+        return NonRigid(affine.matrix, None, None, used, reason)
     p0, p1 = kpts0[near], kpts1[near]
-    forward = BSplineField.fit(p0, p1 - warp_points(p0, affine.matrix), size0, options)
+    offsets = p1 - warp_points(p0, affine.matrix)
+    affine_error, deformed_error = _held_out_errors(p0, offsets, size0, options)
+    if deformed_error >= affine_error:
+        reason = (
+            f"the deformation does not predict held-out matches better than the affine "
+            f"(median {deformed_error:.2f} vs {affine_error:.2f} px)"
+        )
+        return NonRigid(affine.matrix, None, None, used, reason)
+    forward = BSplineField.fit(p0, offsets, size0, options)
     inverse = np.linalg.inv(affine.matrix)
     backward = BSplineField.fit(p1, p0 - warp_points(p1, inverse), size1, options)
-    return NonRigid(affine.matrix, forward, backward, int(near.sum()))
+    return NonRigid(affine.matrix, forward, backward, used)
+
+
+def _held_out_errors(points, offsets, size, options: BSplineOptions) -> tuple[float, float]:
+    """Median held-out residual (px) of the affine alone and with a field fitted to the
+    other folds: a deformation only fitted to noise predicts unseen matches worse."""
+    fold = np.arange(len(points)) % options.folds
+    np.random.default_rng(0).shuffle(fold)
+    affine, deformed = [], []
+    for k in range(options.folds):
+        held = fold == k
+        field = BSplineField.fit(points[~held], offsets[~held], size, options)
+        affine.append(np.linalg.norm(offsets[held], axis=1))
+        deformed.append(np.linalg.norm(offsets[held] - field(points[held]), axis=1))
+    return float(np.median(np.concatenate(affine))), float(np.median(np.concatenate(deformed)))

@@ -55,8 +55,17 @@ def test_without_support_the_affine_is_kept_and_a_failed_fit_gives_none():
     registration = register_nonrigid(
         kpts0, elastic(kpts0), (W, H), (W, H), options=BSplineOptions(min_matches=30)
     )
-    assert registration.forward is None
+    assert registration.forward is None and "matches near the affine" in registration.reason
     np.testing.assert_allclose(
         registration.transform_points(kpts0), warp_points(kpts0, registration.affine)
     )
     assert register_nonrigid(kpts0[:2], kpts0[:2], (W, H), (W, H)) is None
+
+
+def test_a_deformation_fitted_to_noise_alone_is_rejected_by_cross_validation():
+    rng = np.random.default_rng(4)
+    kpts0 = rng.uniform([0, 0], [W, H], (60, 2))
+    H_0to1 = np.array([[1.02, 0.05, 7.0], [-0.03, 0.98, -4.0], [0, 0, 1]])
+    kpts1 = warp_points(kpts0, H_0to1) + rng.normal(0, 0.7, (60, 2))  # affine + noise only
+    registration = register_nonrigid(kpts0, kpts1, (W, H), (W, H))
+    assert registration.forward is None and "held-out" in registration.reason
