@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.datasets import Dataset, load_birl, load_wxbs
 from matchers.imageio import load_image
 
 from . import formats
@@ -76,51 +77,32 @@ def _add_points(store, pair_id, points0, points1, annotator) -> None:
         store.add(pair_id, float(x0), float(y0), float(x1), float(y1), annotator)
 
 
-def import_anhir_table(store: LandmarkStore, project: str, table: Path) -> list[int]:
-    """The pairs of an ANHIR pair table (source = image 0, target = image 1), with their
-    landmarks (the first min(n0, n1) rows) and the table's diagonal."""
+def import_dataset(store: LandmarkStore, project: str, dataset: Dataset, annotator: str):
+    """The pairs of a landmark data set read by the evaluator's loaders (so a project
+    holds exactly what the published evaluation scores), with their GT points."""
     pair_ids = []
-    with open(table, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:
-        files = {key: _resolve(table, row[key]) for key in ANHIR_COLUMNS[:4]}
-        points0 = formats.read_anhir(files["Source landmarks"])
-        points1 = formats.read_anhir(files["Target landmarks"])
-        count = min(len(points0), len(points1))
-        diagonal = row.get("Image diagonal [pixels]")
+    for pair in dataset.pairs:
         pair_id = store.add_pair(
             project,
-            f"{files['Source image'].stem}->{files['Target image'].stem}",
-            import_image(store, files["Source image"]),
-            import_image(store, files["Target image"]),
-            float(diagonal) if diagonal else None,
+            pair.name.replace("/", "_"),
+            import_image(store, pair.path0),
+            import_image(store, pair.path1),
+            pair.diagonal1,
         )
-        _add_points(store, pair_id, points0[:count], points1[:count], f"import:{table.name}")
+        _add_points(store, pair_id, pair.points0, pair.points1, annotator)
         pair_ids.append(pair_id)
     return pair_ids
 
 
-def _resolve(table: Path, relative: str) -> Path:
-    for base in (table.parent, table.parent.parent):
-        if (base / relative).is_file():
-            return base / relative
-    raise StoreError(f"{relative} (listed in {table}) not found")
+def import_anhir_table(store: LandmarkStore, project: str, table: Path) -> list[int]:
+    """An ANHIR pair table (source = image 0, target = image 1) with its landmarks (the
+    first min(n0, n1) rows) and the table's diagonal."""
+    return import_dataset(store, project, load_birl(table), f"import:{table.name}")
 
 
 def import_wxbs(store: LandmarkStore, project: str, folder: Path) -> list[int]:
     """Every WxBS scene below ``folder`` (01.*, 02.*, corrs.txt) as a pair."""
-    pair_ids = []
-    for corrs in sorted(folder.rglob("corrs.txt")):
-        scene = corrs.parent
-        images = [next(scene.glob(f"{stem}.*")) for stem in ("01", "02")]
-        points0, points1 = formats.read_corrs(corrs)
-        name = "_".join(scene.relative_to(folder).parts) or scene.name
-        pair_id = store.add_pair(
-            project, name, import_image(store, images[0]), import_image(store, images[1])
-        )
-        _add_points(store, pair_id, points0, points1, "import:corrs.txt")
-        pair_ids.append(pair_id)
-    return pair_ids
+    return import_dataset(store, project, load_wxbs(folder), "import:corrs.txt")
 
 
 def import_samples(store: LandmarkStore, data_dir: Path) -> dict[str, int]:

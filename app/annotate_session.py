@@ -79,8 +79,8 @@ class AnnotateSession:
 
     def points(self, store: LandmarkStore) -> tuple[list, np.ndarray, np.ndarray]:
         marks = store.landmarks(self._require_pair())
-        points0, points1 = project.pair_points(store, self.pair_id)
-        return marks, points0, points1
+        points = np.array([[m.x0, m.y0, m.x1, m.y1] for m in marks], np.float64).reshape(-1, 4)
+        return marks, points[:, :2], points[:, 2:]
 
     # Clicks and buttons ----------------------------------------------------------
 
@@ -212,12 +212,13 @@ class AnnotateSession:
 
     # What is shown -------------------------------------------------------------------
 
-    def qa_table(self, store: LandmarkStore) -> list[list]:
-        """One row per landmark: number, points, leave-one-out residual, outlier flag."""
+    def display(self, store: LandmarkStore) -> tuple[np.ndarray, np.ndarray, list[list]]:
+        """(view of image 0, view of image 1, QA table): the landmarks read and the
+        leave-one-out residuals fitted once for both."""
         marks, points0, points1 = self.points(store)
         residuals = leave_one_out(points0, points1, self.qa_model)
         flags = outlier_flags(residuals)
-        return [
+        table = [
             [
                 i + 1,
                 round(m.x0, 2),
@@ -230,10 +231,6 @@ class AnnotateSession:
             ]
             for i, (m, r, flag) in enumerate(zip(marks, residuals, flags, strict=True))
         ]
-
-    def render(self, store: LandmarkStore) -> tuple[np.ndarray, np.ndarray]:
-        marks, points0, points1 = self.points(store)
-        flags = outlier_flags(leave_one_out(points0, points1, self.qa_model))
         views = []
         for which, points in ((0, points0), (1, points1)):
             markers = [
@@ -255,7 +252,7 @@ class AnnotateSession:
             if self.prediction is not None and self.pending.which != which:
                 markers.append(Marker(*self.prediction.point, "?", "prediction"))
             views.append(render_view(self.rgb[which], self.viewport(which), markers))
-        return views[0], views[1]
+        return views[0], views[1], table
 
     def compare(self, store: LandmarkStore, first: str, second: str) -> str:
         marks, points0, points1 = self.points(store)

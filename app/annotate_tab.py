@@ -62,8 +62,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         """Everything that depends on the session: views, QA table, status."""
         if session.pair_id is None:
             return session, None, None, [], message
-        view0, view1 = session.render(store)
-        return session, view0, view1, session.qa_table(store), message
+        return session, *session.display(store), message
 
     def edit(action):
         """A handler that runs ``action(session, store, *args)`` -> message, then redraws."""

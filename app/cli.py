@@ -335,12 +335,7 @@ def run_eval(args) -> int:
     from tqdm import tqdm
 
     from evaluation.datasets import discover, parse_positions
-    from evaluation.report import (
-        format_table,
-        plot_success_rates,
-        write_pairs_csv,
-        write_summary_csv,
-    )
+    from evaluation.report import REPORT_FILES, format_table, write_reports
     from evaluation.runner import evaluate, summarize
 
     positions = parse_positions(args.pairs)
@@ -377,11 +372,8 @@ def run_eval(args) -> int:
                 results += evaluate(matcher, name, dataset, options, on_pair=lambda _: bar.update())
     summaries = summarize(results)
     print(format_table(summaries))
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_pairs_csv(results, args.out / "pairs.csv")
-    write_summary_csv(summaries, args.out / "summary.csv")
-    plot_success_rates(results, args.out / "success_rate.png")
-    print(f"\nwrote pairs.csv, summary.csv and success_rate.png to {args.out}")
+    write_reports(results, summaries, args.out)
+    print(f"\nwrote {', '.join(REPORT_FILES)} to {args.out}")
     return 0
 
 

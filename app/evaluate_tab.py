@@ -10,8 +10,8 @@ import pandas as pd
 
 from annotate.evaluate import PROJECT_MODELS, project_dataset
 from annotate.store import LandmarkStore
-from evaluation.report import plot_success_rates, write_pairs_csv, write_summary_csv
-from evaluation.runner import evaluate_pair, summarize
+from evaluation.report import write_reports
+from evaluation.runner import evaluate, summarize
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
@@ -53,17 +53,19 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             raise gr.Error("Pick at least one matcher.")
         with LandmarkStore(database) as store:
             dataset = project_dataset(store, name, model)
-        results, steps = [], len(matchers) * len(dataset.pairs)
-        for m, matcher_name in enumerate(matchers):
+        results, steps, finished = [], len(matchers) * len(dataset.pairs), 0
+
+        def done(result):
+            nonlocal finished
+            finished += 1
+            progress(finished / steps, desc=f"{result.matcher}: {result.pair}")
+
+        for matcher_name in matchers:
             matcher = cache.get(matcher_name)
-            for p, pair in enumerate(dataset.pairs):
-                progress((m * len(dataset.pairs) + p) / steps, desc=f"{matcher_name}: {pair.name}")
-                results.append(evaluate_pair(matcher, matcher_name, dataset, pair))
+            results += evaluate(matcher, matcher_name, dataset, on_pair=done)
         summaries = summarize(results)
         folder = Path(tempfile.mkdtemp(dir=scratch))
-        write_pairs_csv(results, folder / "pairs.csv")
-        write_summary_csv(summaries, folder / "summary.csv")
-        plot_success_rates(results, folder / "success_rate.png")
+        write_reports(results, summaries, folder)
         headers, rows = summary_rows(summaries)
         note = (
             f"{len(dataset.pairs)} pairs of **{name}** scored with the {model} model "

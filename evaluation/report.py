@@ -147,3 +147,14 @@ def plot_success_rates(results: Sequence[PairResult], path: Path, max_threshold:
         axis.set_visible(False)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
+
+
+REPORT_FILES = ("pairs.csv", "summary.csv", "success_rate.png")
+
+
+def write_reports(results: Sequence[PairResult], summaries: Sequence[Summary], folder: Path):
+    """Per-pair CSV, summary CSV and success-rate plot (REPORT_FILES) into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    write_pairs_csv(results, folder / "pairs.csv")
+    write_summary_csv(summaries, folder / "summary.csv")
+    plot_success_rates(results, folder / "success_rate.png")
