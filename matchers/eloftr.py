@@ -4,6 +4,7 @@ the official ``matchanything_eloftr.ckpt`` loads into it strictly.
 
 Architecture (module names follow the checkpoint):
   backbone        RepVGG-A1 stages 0-3 on a 1-channel image: 1/2 (64), 1/4 (128), 1/8 (256)
+                  (our models may put a fixed gradient-orientation layer in front, ``input``)
   loftr_coarse    4 x (self, cross) aggregated-attention layers at 1/8 with rotary encoding
   coarse matching dual softmax, threshold, border removal (no mutual check by default)
   fine_preprocess FPN up to full resolution (64 channels), 8x8 / 10x10 windows
@@ -35,6 +36,7 @@ from .weights import WeightsSpec, load_strict, read_state_dict, strip_prefix
 OFFICIAL_OFFSET = 3.5
 
 MODEL_CONF: dict[str, Any] = {
+    "input": "grey",  # what layer 0 sees: "grey" (official) or "orientation" (see below)
     "block_dims": (64, 128, 256),  # channels at 1/2, 1/4, 1/8
     "stage_blocks": (1, 2, 4, 14),  # RepVGG blocks in layers 0-3 (A1 without stage 4)
     "d_model": 256,  # coarse feature width
@@ -130,20 +132,53 @@ def _fold_bn(kernel: torch.Tensor, bn: nn.BatchNorm2d) -> tuple[torch.Tensor, to
     return kernel * scale.reshape(-1, 1, 1, 1), bn.bias - bn.running_mean * scale
 
 
+class OrientationField(nn.Module):
+    """A fixed, parameter-free input layer: the image's gradient field as three channels,
+    magnitude m and m * (cos 2θ, sin 2θ), each divided by the local mean magnitude (9x9).
+    Doubling the angle makes it blind to contrast polarity (a dark-on-bright edge in one
+    modality, bright-on-dark in another) and the local division to contrast scale, so a
+    small model need not learn those invariances from data."""
+
+    def __init__(self):
+        super().__init__()
+        gauss = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+        sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
+        self.register_buffer("smooth", torch.outer(gauss, gauss)[None, None], persistent=False)
+        self.register_buffer("sobel", torch.stack([sobel, sobel.T])[:, None], persistent=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """(N, 1, H, W) grey in [0, 1] -> (N, 3, H, W)."""
+        smooth = F.conv2d(F.pad(image, (2, 2, 2, 2), mode="replicate"), self.smooth)
+        gx, gy = F.conv2d(F.pad(smooth, (1, 1, 1, 1), mode="replicate"), self.sobel).unbind(1)
+        magnitude = torch.sqrt(gx * gx + gy * gy + 1e-12)
+        local = F.avg_pool2d(magnitude[:, None], 9, stride=1, padding=4, count_include_pad=False)
+        floor = 0.1 * magnitude.mean(dim=(1, 2), keepdim=True)[:, None] + 1e-3
+        scale = 1.0 / (local + floor)
+        cos2, sin2 = (gx * gx - gy * gy) / magnitude, 2.0 * gx * gy / magnitude
+        return torch.stack([magnitude, cos2, sin2], dim=1) * scale
+
+
+INPUT_LAYERS = {"grey": (nn.Identity, 1), "orientation": (OrientationField, 3)}
+
+
 class Backbone(nn.Module):
     """RepVGG stages: returns features at 1/8 (coarse), 1/4 and 1/2."""
 
     def __init__(self, conf: dict):
         super().__init__()
+        if conf["input"] not in INPUT_LAYERS:
+            raise ValueError(f"unknown input {conf['input']!r}; known: {sorted(INPUT_LAYERS)}")
+        layer, channels = INPUT_LAYERS[conf["input"]]
         dims, blocks = conf["block_dims"], conf["stage_blocks"]
-        self.layer0 = RepVGGBlock(1, dims[0], stride=2)
+        self.input = layer()
+        self.layer0 = RepVGGBlock(channels, dims[0], stride=2)
         self.layer1 = _stage(dims[0], dims[0], blocks[1], stride=1)
         self.layer2 = _stage(dims[0], dims[1], blocks[2], stride=2)
         self.layer3 = _stage(dims[1], dims[2], blocks[3], stride=2)
 
     def forward(self, image: torch.Tensor):
         """image (N, 1, H, W) -> (N, 256, H/8, W/8), (N, 128, H/4, W/4), (N, 64, H/2, W/2)."""
-        x1 = self.layer1(self.layer0(image))
+        x1 = self.layer1(self.layer0(self.input(image)))
         x2 = self.layer2(x1)
         return self.layer3(x2), x2, x1
 

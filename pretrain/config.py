@@ -74,6 +74,7 @@ class RunConfig:
 
     seed: int = 0  # seeds the model's initialisation and every step's data
     device: str = "cpu"  # torch device ("cpu", "cuda", "cuda:1")
+    init: str = ""  # weights (.safetensors) to start from instead of a random initialisation
     log_every: int = 10  # steps between progress lines
     checkpoint_every: int = 100  # steps between checkpoints (and one at the end)
     sample_every: int = 100  # steps between logged sample pairs (PNG with GT matches)

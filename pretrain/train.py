@@ -25,6 +25,7 @@ import torch
 
 from matchers.eloftr import CONF_METADATA_KEY, OFFICIAL_OFFSET, ELoFTR
 from matchers.render import confidence_colors, draw_matches
+from matchers.weights import load_strict, read_state_dict
 
 from .config import LossConfig, TrainConfig, to_dict
 from .data import PairFactory
@@ -148,8 +149,12 @@ def train(
         optimiser.load_state_dict(state["optimiser"])
         start = int(state["step"])
         _truncate_log(log_path, start)
-    elif log_path.exists():
-        log_path.unlink()
+    else:
+        if config.run.init:
+            init = Path(config.run.init)
+            load_strict(model, read_state_dict(init), lambda key: key, init.name)
+        if log_path.exists():
+            log_path.unlink()
     factory = PairFactory(config.data, config.stimulus)
     (out / "config.json").write_text(json.dumps(to_dict(config), indent=2))
     (out / "data_manifest.json").write_text(json.dumps(factory.manifest, indent=2))

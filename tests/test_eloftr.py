@@ -14,6 +14,7 @@ from matchers.eloftr import (
     WEIGHTS,
     ELoFTR,
     ELoFTRMatcher,
+    OrientationField,
     build_model,
     fine_windows,
 )
@@ -240,3 +241,56 @@ def test_not_a_checkpoint_at_all(tmp_path):
     Image.fromarray(np.zeros((4, 4), np.uint8)).save(path, format="PNG")
     with pytest.raises(WeightsError):
         build_model(path)
+
+
+def _edge_image(angle: float, dark: float = 0.2, bright: float = 0.8) -> torch.Tensor:
+    """A 64x64 image split by a soft straight edge through its centre whose normal has
+    direction ``angle``."""
+    ys, xs = torch.meshgrid(torch.arange(64.0), torch.arange(64.0), indexing="ij")
+    side = (xs - 31.5) * np.cos(angle) + (ys - 31.5) * np.sin(angle)
+    return (dark + (bright - dark) * torch.sigmoid(side / 2.0))[None, None]
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.6, 2.0, -1.1])
+def test_orientation_input_encodes_the_doubled_edge_angle(angle):
+    layer = OrientationField()
+    field = layer(_edge_image(angle))[0, :, 32, 32]
+    magnitude, cos2, sin2 = field.tolist()
+    assert magnitude > 1.0
+    np.testing.assert_allclose(
+        [cos2 / magnitude, sin2 / magnitude], [np.cos(2 * angle), np.sin(2 * angle)], atol=0.02
+    )
+    # contrast polarity and scale do not change it
+    inverted = layer(_edge_image(angle, dark=0.8, bright=0.2))[0, :, 32, 32]
+    fainter = layer(_edge_image(angle, dark=0.45, bright=0.55))[0, :, 32, 32]
+    torch.testing.assert_close(inverted, field, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fainter, field, atol=0.05, rtol=0.05)
+    # a flat image gives no field
+    assert layer(torch.full((1, 1, 64, 64), 0.5)).abs().max() < 1e-3
+
+
+def test_orientation_model_round_trips_through_safetensors(tmp_path):
+    from pretrain.train import export_weights
+
+    conf = {
+        "input": "orientation",
+        "block_dims": (8, 16, 32),
+        "stage_blocks": (1, 1, 1, 1),
+        "d_model": 32,
+        "nhead": 2,
+        "layers": ("self", "cross"),
+        "npe": (64, 64, 64, 64),
+    }
+    torch.manual_seed(0)
+    model = ELoFTR(conf).eval()
+    assert model.backbone.layer0.rbr_dense.conv.in_channels == 3
+    export_weights(model, tmp_path / "model.safetensors")
+    loaded = build_model(tmp_path / "model.safetensors", fuse=True)
+    assert loaded.conf["input"] == "orientation"
+    images = torch.rand(1, 1, 64, 64), torch.rand(1, 1, 64, 64)
+    with torch.no_grad():
+        a = model.encode(*images)[0]
+        b = loaded.encode(*images)[0]
+    torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="unknown input"):
+        ELoFTR({**conf, "input": "colour"})

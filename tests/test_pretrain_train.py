@@ -121,7 +121,34 @@ def test_variant_configs_override_their_base(tmp_path):
     assert tiny.stimulus.probability > 0 and ablation.stimulus.probability == 0
     assert ablation.model == tiny.model and ablation.optim == tiny.optim
     assert ablation.data == tiny.data
+    orientation = load_config(root / "tiny-orientation.json")
+    orientation_ablation = load_config(root / "tiny-orientation-no-stimulus.json")
+    assert orientation.model == {**tiny.model, "input": "orientation"}
+    assert orientation_ablation.model == orientation.model
+    assert orientation_ablation.optim == orientation.optim
+    assert orientation.stimulus.probability > 0 == orientation_ablation.stimulus.probability
     full = load_config(root / "full.json")
     assert full.model == {} and full.run.device == "cuda"
     with pytest.raises(ValueError, match="unknown"):
         load_config(root / "tiny.json", {"optim": {"stepz": 3}})
+
+
+def test_train_starts_from_given_weights_and_refuses_other_architectures(tmp_path, capsys):
+    config = _tiny_config(tmp_path, steps=2)
+    first = tmp_path / "first"
+    assert main(["train", str(config), "--out", str(first)]) == 0
+    raw = json.loads(config.read_text())
+    raw["run"]["init"] = str(first / "model.safetensors")
+    raw["optim"]["lr"] = 0.0  # no update: the run must keep the weights it started from
+    started = tmp_path / "started.json"
+    started.write_text(json.dumps(raw))
+    second = tmp_path / "second"
+    assert main(["train", str(started), "--out", str(second)]) == 0
+    a = build_model(first / "model.safetensors", fuse=False).state_dict()
+    b = build_model(second / "model.safetensors", fuse=False).state_dict()
+    convs = [k for k in a if k.endswith("conv.weight")]
+    assert convs and all(torch.equal(a[k], b[k]) for k in convs)
+    raw["model"] = {**TINY_MODEL, "d_model": 16}
+    started.write_text(json.dumps(raw))
+    assert main(["train", str(started), "--out", str(tmp_path / "third")]) != 0
+    assert "does not fit ELoFTR" in capsys.readouterr().err
