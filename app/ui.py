@@ -189,6 +189,7 @@ def build_demo(
         choices = list(SUPPORTED_METHODS[model])
         return gr.Dropdown(choices=choices, value=method if method in choices else "ransac")
 
+    default_conf = REGISTRY[DEFAULT_MATCHER].default_conf()
     with gr.Blocks(
         title="MatchAnything Studio", analytics_enabled=False, delete_cache=(900, 3600)
     ) as demo:
@@ -235,14 +236,14 @@ def build_demo(
                         resize = gr.Slider(
                             256,
                             2560,
-                            value=1600,
+                            value=default_conf["resize_max"],
                             step=32,
                             label="Matching resolution (longest edge, px)",
                         )
                         match_threshold = gr.Slider(
                             0.0,
                             1.0,
-                            value=0.0,
+                            value=default_conf["match_threshold"],
                             step=0.01,
                             label="Match threshold (minimum confidence)",
                         )

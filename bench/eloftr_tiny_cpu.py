@@ -6,7 +6,9 @@ when the data is absent), median over repeats after one warm-up, for each thread
 with bf16 autocast too, and SIFT on the same pair for scale, with the load average (the
 machines are shared). Prints the figures; never a pass/fail.
 
-    python bench/eloftr_tiny_cpu.py [--threads 1 2] [--repeats 5]
+    python bench/eloftr_tiny_cpu.py [--threads 1 2] [--repeats 5] [--compare OTHER.safetensors]
+
+``--compare`` times other ELoFTR weights (e.g. an earlier model) in the same run.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--compare", type=Path, help="other ELoFTR weights timed alongside")
     args = parser.parse_args()
 
     import torch
@@ -60,13 +63,16 @@ def main() -> None:
         f"640x480 pair ({'graf1/graf3' if GRAF.is_dir() else 'synthetic'}), median of "
         f"{args.repeats}"
     )
+    timed = [
+        ("eloftr-tiny", "eloftr-tiny", {}),
+        ("  + bf16", "eloftr-tiny", {"bf16": True}),
+        ("sift", "sift", {}),
+    ]
+    if args.compare:
+        timed.append(("compared", "eloftr-tiny", {"weights": str(args.compare)}))
     for threads in args.threads:
         torch.set_num_threads(threads)
-        for label, name, options in (
-            ("eloftr-tiny", "eloftr-tiny", {}),
-            ("  + bf16", "eloftr-tiny", {"bf16": True}),
-            ("sift", "sift", {}),
-        ):
+        for label, name, options in timed:
             matcher = create_matcher(name, **options)
             median, count = seconds_per_pair(matcher, pair, args.repeats)
             print(f"  {label:12s} {threads} thread(s): {median:.3f} s/pair, {count} matches")

@@ -63,6 +63,11 @@ DEFAULT_CONF: dict[str, Any] = {
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
 
+# The coarse matrix has cells0 x cells1 entries, held in about COARSE_COPIES float32 copies
+# (similarity, two softmaxes, their product); beyond 2^28 entries (about 5 GB) a pair is refused.
+MAX_COARSE_PAIRS = 2**28
+COARSE_COPIES = 4
+
 # Safetensors metadata key holding the architecture of a model trained by ``pretrain``.
 CONF_METADATA_KEY = "eloftr_conf"
 
@@ -622,6 +627,7 @@ class ELoFTRMatcher(Matcher):
         """Resize to ``resize_max`` (up or down), pad to multiples of 32 with masks, run the
         network, map its coordinates back to original pixels."""
         prepared = [self._prepare(image) for image in (image0, image1)]
+        self._check_memory(*(tensor.shape[2] * tensor.shape[3] // 64 for tensor, *_ in prepared))
         with (
             torch.inference_mode(),
             torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
@@ -641,6 +647,19 @@ class ELoFTRMatcher(Matcher):
             prepared[0][2].to_original(points[0]),
             prepared[1][2].to_original(points[1]),
             out["mconf"].float().cpu().numpy(),
+        )
+
+    def _check_memory(self, cells0: int, cells1: int) -> None:
+        """Refuse, with the resolution that fits, a pair whose coarse matrix (every cell of
+        image 0 against every cell of image 1) would not fit in memory."""
+        if cells0 * cells1 <= MAX_COARSE_PAIRS:
+            return
+        gigabytes = COARSE_COPIES * 4 * cells0 * cells1 / 2**30
+        fitting = int(self.conf["resize_max"] * (MAX_COARSE_PAIRS / (cells0 * cells1)) ** 0.25)
+        raise ValueError(
+            f"ELoFTR at {self.conf['resize_max']} px compares {cells0} x {cells1} coarse cells, "
+            f"about {gigabytes:.0f} GB of memory; lower the matching resolution to "
+            f"{fitting // 32 * 32} px or less."
         )
 
     def _prepare(self, image: np.ndarray):

@@ -14,8 +14,8 @@ from typing import Any
 
 from .base import Matcher
 
-DEFAULT_MATCHER = "sift"
-# The small ELoFTR trained by ``matchanything train`` (configs/train/tiny.json), shipped here.
+DEFAULT_MATCHER = "eloftr-tiny"
+# The small ELoFTR trained by ``matchanything train`` (configs/train/tiny-orientation.json).
 TINY_ELOFTR = Path(__file__).resolve().parents[1] / "assets" / "eloftr_tiny" / "model.safetensors"
 
 
@@ -137,8 +137,9 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
             "resize_max": 640,
             "model": {"npe": (224, 224, 640, 640)},  # RoPE: trained on 224 crops, run at 640
         },
-        description="A 0.9 M-parameter ELoFTR pre-trained here on CPU with the MatchAnything "
-        "recipe in miniature; weights ship in assets/.",
+        description="The default: a 0.9 M-parameter ELoFTR on a gradient-orientation input, "
+        "pre-trained here on CPU with the MatchAnything recipe in miniature (weights in "
+        "assets/); registers many cross-modal pairs that SIFT, ORB and AKAZE do not.",
     ),
 )
 

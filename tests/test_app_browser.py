@@ -9,6 +9,8 @@ import zipfile
 import pytest
 from helpers import SCREENSHOTS, offline_page, write_pair
 
+from matchers.registry import DEFAULT_MATCHER
+
 pytestmark = pytest.mark.browser
 
 
@@ -48,9 +50,10 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
 
     start = time.perf_counter()
     page.locator("#match").click()
-    found = wait_for_info(page, r"(\d+) matches with sift")
+    found = wait_for_info(page, rf"(\d+) matches with {DEFAULT_MATCHER}")
     page.locator("#matches img").first.wait_for()
-    print(f"click to first result (sift, 640x480): {time.perf_counter() - start:.2f} s")
+    seconds = time.perf_counter() - start
+    print(f"click to first result ({DEFAULT_MATCHER}, 640x480): {seconds:.2f} s")
     count = int(found[1])
     assert count > 50
     assert "affine fit" in info_text(page)

@@ -1,16 +1,19 @@
-"""The shipped default-candidate model: its files in assets/, that it loads strictly with
-its stored architecture, and that it registers a real image under a known warp."""
+"""The shipped default model: its files in assets/, that it loads strictly with its stored
+architecture, and that it registers a real image under a known warp, also when one side
+looks different (contrast inverted, night-like, an edge map, a non-monotonic remap)."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
+import pytest
 
 from matchers.geometry import EstimatorOptions, warp_image
 from matchers.imageio import load_image
 from matchers.metrics import corner_error
-from matchers.registry import REGISTRY, TINY_ELOFTR, create_matcher
+from matchers.registry import DEFAULT_MATCHER, REGISTRY, TINY_ELOFTR, create_matcher
+from pretrain.stimulus import GENERATORS
 
 ASSET = TINY_ELOFTR.parent
 
@@ -24,10 +27,7 @@ def test_shipped_files_are_small_and_complete():
     assert json.loads(log[-1])["step"] == config["optim"]["steps"]
 
 
-def test_shipped_weights_load_and_register_a_warped_image():
-    assert REGISTRY["eloftr-tiny"].missing_weights() is None
-    matcher = create_matcher("eloftr-tiny")
-    assert sum(p.numel() for p in matcher.model.parameters()) < 2_000_000
+def _warped_example():
     image0 = load_image(ASSET.parent / "examples" / "histology_reference.jpg").rgb
     height, width = image0.shape[:2]
     angle = np.radians(12.0)
@@ -38,8 +38,39 @@ def test_shipped_weights_load_and_register_a_warped_image():
             [0.0, 0.0, 1.0],
         ]
     )
-    image1 = warp_image(image0, H, (width, height))
+    return image0, warp_image(image0, H, (width, height)), H
+
+
+def _corner_error(matcher, image0, image1, H) -> float:
     matches = matcher.match(image0, image1)
     assert len(matches) >= 50
     fit = EstimatorOptions(model="affine").fit(matches.kpts0, matches.kpts1, matches.confidence)
-    assert fit.success and corner_error(fit.matrix, H, width, height) < 5.0
+    assert fit.success, fit.reason
+    height, width = image0.shape[:2]
+    return corner_error(fit.matrix, H, width, height)
+
+
+def test_shipped_weights_load_and_register_a_warped_image():
+    assert DEFAULT_MATCHER == "eloftr-tiny"
+    assert REGISTRY["eloftr-tiny"].missing_weights() is None
+    matcher = create_matcher("eloftr-tiny")
+    assert sum(p.numel() for p in matcher.model.parameters()) < 2_000_000
+    image0, image1, H = _warped_example()
+    assert _corner_error(matcher, image0, image1, H) < 5.0
+
+
+@pytest.mark.parametrize("appearance", ["inverted", "night", "edges", "remap"])
+def test_shipped_weights_register_across_an_appearance_change(appearance):
+    image0, image1, H = _warped_example()
+    if appearance == "inverted":
+        image1 = 255 - image1
+    else:
+        image1 = GENERATORS[appearance](image1, None, np.random.default_rng(3))
+    assert _corner_error(create_matcher("eloftr-tiny"), image0, image1, H) < 5.0
+
+
+def test_a_resolution_beyond_memory_is_refused_with_one_that_fits():
+    matcher = create_matcher("eloftr-tiny", resize_max=1600)
+    image = np.full((1200, 1600, 3), 128, np.uint8)
+    with pytest.raises(ValueError, match=r"30400 x 30400 coarse cells.*1152 px or less"):
+        matcher.match(image, image)
