@@ -11,7 +11,7 @@ import zipfile
 import numpy as np
 
 from matchers import render
-from matchers.geometry import MIN_MATCHES
+from matchers.geometry import MIN_MATCHES, stretch
 from matchers.resize import resize_longest_edge
 
 from . import pipeline
@@ -20,6 +20,9 @@ from .pipeline import PairOutcome
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720
+# A planar fit stretching image 0 more unevenly than this (at its centre) is flagged; true
+# transforms of the development data stay below 1.6 (SRIF 1.0, Oxford graf 1.6).
+MAX_STRETCH = 3.0
 
 
 def for_display(image: np.ndarray | None) -> np.ndarray | None:
@@ -95,6 +98,13 @@ def info_markdown(outcome: PairOutcome) -> str:
                 f"⚠ Only {geometry.num_inliers} inliers (a {geometry.model} needs "
                 f"{MIN_MATCHES[geometry.model]}): treat this transform as unreliable."
             )
+        elif geometry.model in ("affine", "similarity", "homography"):
+            ratio = stretch(geometry.matrix, (image0.width / 2, image0.height / 2))
+            if ratio > MAX_STRETCH:
+                lines.append(
+                    f"⚠ The {geometry.model} stretches image 0 {ratio:.1f} times more in one "
+                    "direction than in the other, as a wrong fit does: treat it as unreliable."
+                )
     else:
         lines.append(f"**No {geometry.model}**: {geometry.reason}")
     if outcome.nonrigid:

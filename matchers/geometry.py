@@ -267,6 +267,17 @@ def warp_points(points: np.ndarray, H: np.ndarray) -> np.ndarray:
     return result
 
 
+def stretch(H: np.ndarray, point: tuple[float, float]) -> float:
+    """How unevenly a 3x3 warp ``H`` stretches the neighbourhood of ``point``: the ratio
+    of the largest to the smallest singular value of its Jacobian there (1 for a
+    similarity; infinite where it folds or collapses)."""
+    x, y = point
+    u, v, w = H @ np.array([x, y, 1.0])
+    jacobian = (H[:2, :2] - np.outer([u / w, v / w], H[2, :2])) / w
+    largest, smallest = np.linalg.svd(jacobian, compute_uv=False)
+    return float(largest / smallest) if smallest > 1e-12 * max(largest, 1.0) else float("inf")
+
+
 def warp_image(
     image0: np.ndarray, H_0to1: np.ndarray, size1: tuple[int, int], interpolation=cv2.INTER_LINEAR
 ) -> np.ndarray:

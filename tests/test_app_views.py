@@ -1,13 +1,16 @@
 """What the app shows, without a browser."""
 
+import dataclasses
+
 import numpy as np
+import pytest
 from helpers import write_pair
 
 from app import views
 from app.pipeline import match_pair
 from matchers import Matches, create_matcher, load_image
 from matchers.base import Matcher
-from matchers.geometry import EstimatorOptions
+from matchers.geometry import EstimatorOptions, stretch, warp_points
 
 
 def outcome_for(tmp_path, model="affine"):
@@ -109,3 +112,27 @@ def test_nonrigid_warp_follows_an_elastic_deformation():
 
     print(f"mean abs error: affine {error(affine):.1f}, non-rigid {error(elastic):.1f}")
     assert error(elastic) < 0.6 * error(affine)
+
+
+def test_info_warns_when_a_fit_squashes_the_image(tmp_path):
+    outcome = outcome_for(tmp_path)
+    assert "stretches" not in views.info_markdown(outcome)
+    squashed = np.diag([4.0, 0.5, 1.0])
+    geometry = dataclasses.replace(outcome.geometry, matrix=squashed)
+    text = views.info_markdown(dataclasses.replace(outcome, geometry=geometry))
+    assert "stretches image 0 8.0 times" in text
+
+
+def test_stretch_of_known_warps():
+    assert stretch(np.diag([2.0, 2.0, 1.0]), (3.0, 4.0)) == pytest.approx(1.0)
+    assert stretch(np.diag([4.0, 1.0, 1.0]), (0.0, 0.0)) == pytest.approx(4.0)
+    assert stretch(np.array([[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]]), (1, 1)) == np.inf
+    # a homography's Jacobian depends on the point: finite differences agree
+    H = np.array([[1.0, 0.1, 5.0], [0.05, 0.9, -3.0], [1e-3, 2e-3, 1.0]])
+    point, eps = np.array([40.0, 70.0]), 1e-4
+    columns = [
+        (warp_points((point + d)[None], H) - warp_points((point - d)[None], H))[0] / (2 * eps)
+        for d in (np.array([eps, 0.0]), np.array([0.0, eps]))
+    ]
+    singular = np.linalg.svd(np.stack(columns, axis=1), compute_uv=False)
+    assert stretch(H, tuple(point)) == pytest.approx(singular[0] / singular[1], rel=1e-5)
