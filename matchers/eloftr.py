@@ -63,8 +63,9 @@ DEFAULT_CONF: dict[str, Any] = {
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
 
-# The coarse matrix has cells0 x cells1 entries, held in about COARSE_COPIES float32 copies
-# (similarity, two softmaxes, their product); beyond 2^28 entries (about 5 GB) a pair is refused.
+# The coarse matrix has cells0 x cells1 entries, held in up to COARSE_COPIES float32 copies
+# (similarity, two softmaxes, their product, when ``dual_softmax_above`` falls back to the
+# dense computation); beyond 2^28 entries (about 5 GB) a pair is refused.
 MAX_COARSE_PAIRS = 2**28
 COARSE_COPIES = 4
 
@@ -352,7 +353,7 @@ class ELoFTR(nn.Module):
             mutual: keep only mutual nearest neighbours of the coarse matrix.
 
         Returns:
-            conf_matrix (1, L0, L1); conf_matrix_f (M, 64, 64); b_ids, i_ids, j_ids (M,);
+            conf_matrix_f (M, 64, 64); b_ids, i_ids, j_ids (M,);
             mkpts0_c, mkpts1_c, stage1_mkpts0, stage1_mkpts1, subpix_offset, mkpts0_f,
             mkpts1_f (M, 2); mconf (M,).
         """
@@ -453,16 +454,50 @@ class ELoFTR(nn.Module):
         return out0, out1
 
 
-def coarse_confidence(feat0, feat1, temperature: float, mask0=None, mask1=None) -> torch.Tensor:
-    """Dual-softmax confidence (N, L0, L1) of (N, C, H, W) coarse features."""
-    c = feat0.shape[1]
-    f0 = feat0.flatten(2).transpose(1, 2) / math.sqrt(c)
-    f1 = feat1.flatten(2).transpose(1, 2) / math.sqrt(c)
-    similarity = torch.einsum("nlc,nsc->nls", f0, f1) / temperature
-    if mask0 is not None and mask1 is not None:
-        valid = mask0.flatten(1)[:, :, None] & mask1.flatten(1)[:, None, :]
-        similarity = similarity.masked_fill(~valid, -1e9)
+def coarse_similarity(f0: torch.Tensor, f1: torch.Tensor, temperature: float) -> torch.Tensor:
+    """(..., L0, L1) float32 logits f0 f1^T / (C temperature) of (..., L, C) features (the
+    official f / sqrt(C) on both sides, then / temperature, in one scale)."""
+    return ((f0 * (1.0 / (f0.shape[-1] * temperature))) @ f1.transpose(-1, -2)).float()
+
+
+def coarse_confidence(feat0, feat1, temperature: float) -> torch.Tensor:
+    """Dual-softmax confidence (N, L0, L1) of (N, C, H, W) coarse features (training)."""
+    f0, f1 = (f.flatten(2).transpose(1, 2) for f in (feat0, feat1))
+    similarity = coarse_similarity(f0, f1, temperature)
     return similarity.softmax(dim=1) * similarity.softmax(dim=2)
+
+
+# Row or column sums below this would have lost precision to underflow.
+TINY_SUM = 1e-30
+
+
+@torch.no_grad()
+def dual_softmax_above(f0: torch.Tensor, f1: torch.Tensor, temperature: float, threshold: float):
+    """Row-major (i, j, confidence) of the entries of the dual-softmax matrix of (L0, C) and
+    (L1, C) features that exceed ``threshold``: ``coarse_confidence`` thresholded, about
+    twice as fast on CPU and with one matrix in memory instead of four.
+
+    An entry above the threshold has its row softmax above it too, so only those candidates
+    are evaluated. Row sums come from exp(S - row max), computed in place; column sums from
+    the same matrix weighted by exp(row max - global max), a matrix-vector product. If a row
+    or column lies so far below the best similarity that those sums underflow, the exact
+    dense computation runs instead."""
+    similarity = coarse_similarity(f0, f1, temperature)
+    row_max = similarity.amax(dim=1, keepdim=True)
+    row_scale = (row_max - row_max.max()).exp()
+    exp = similarity.sub_(row_max).exp_()
+    row_sum = exp.sum(dim=1, keepdim=True)
+    col_sum = row_scale.T @ exp  # (1, L1): sum over i of exp(S_ij - max S)
+    if min(float(row_scale.min()), float(col_sum.min())) < TINY_SUM:
+        similarity = coarse_similarity(f0, f1, temperature)
+        confidence = similarity.softmax(dim=0) * similarity.softmax(dim=1)
+        i, j = torch.where(confidence > threshold)
+        return i, j, confidence[i, j]
+    i, j = torch.where(exp > threshold * row_sum)
+    value = exp[i, j]
+    confidence = (value / row_sum[i, 0]) * (value * row_scale[i, 0] / col_sum[0, j])
+    keep = confidence > threshold
+    return i[keep], j[keep], confidence[keep]
 
 
 def cell_origins(ids: torch.Tensor, width: int, step: int) -> torch.Tensor:
@@ -474,27 +509,36 @@ def cell_origins(ids: torch.Tensor, width: int, step: int) -> torch.Tensor:
 
 
 def coarse_matching(feat0, feat1, conf, threshold, mask0=None, mask1=None, mutual=False) -> dict:
-    """Dual-softmax matching of (1, C, H, W) coarse features."""
+    """Dual-softmax matching of (1, C, H, W) coarse features over their valid cells: entries
+    above ``threshold``, ``border_rm`` cells inside the valid extent, optionally mutual
+    nearest neighbours of the whole matrix."""
     h0, w0 = feat0.shape[2:]
     h1, w1 = feat1.shape[2:]
-    confidence = coarse_confidence(feat0, feat1, conf["temperature"], mask0, mask1)
-    keep = confidence > threshold
-    keep &= _inside_border(h0, w0, mask0, conf["border_rm"], feat0.device).flatten()[None, :, None]
-    keep &= _inside_border(h1, w1, mask1, conf["border_rm"], feat0.device).flatten()[None, None, :]
-    if mutual:
-        keep &= (confidence == confidence.amax(dim=2, keepdim=True)) & (
-            confidence == confidence.amax(dim=1, keepdim=True)
-        )
-    b_ids, i_ids, j_ids = torch.where(keep)
+    cells0, cells1 = (
+        torch.arange(h * w, device=feat0.device) if mask is None else torch.where(mask.flatten())[0]
+        for mask, h, w in ((mask0, h0, w0), (mask1, h1, w1))
+    )
+    f0, f1 = (f[0].flatten(1).T[cells] for f, cells in ((feat0, cells0), (feat1, cells1)))
+    i, j, confidence = dual_softmax_above(f0, f1, conf["temperature"], threshold)
+    keep = torch.ones_like(confidence, dtype=torch.bool)
+    if mutual:  # a row's (column's) best entry above the threshold is among the candidates
+        best = [
+            confidence.new_full((len(cells),), -1.0).scatter_reduce(0, ids, confidence, "amax")
+            for cells, ids in ((cells0, i), (cells1, j))
+        ]
+        keep = (confidence == best[0][i]) & (confidence == best[1][j])
+    i_ids, j_ids = cells0[i], cells1[j]
+    keep &= _inside_border(h0, w0, mask0, conf["border_rm"], feat0.device).flatten()[i_ids]
+    keep &= _inside_border(h1, w1, mask1, conf["border_rm"], feat0.device).flatten()[j_ids]
+    i_ids, j_ids = i_ids[keep], j_ids[keep]
     step = conf["fine_window"]
     return {
-        "conf_matrix": confidence,
-        "b_ids": b_ids,
+        "b_ids": torch.zeros_like(i_ids),
         "i_ids": i_ids,
         "j_ids": j_ids,
         "mkpts0_c": cell_origins(i_ids, w0, step),
         "mkpts1_c": cell_origins(j_ids, w1, step),
-        "mconf": confidence[b_ids, i_ids, j_ids],
+        "mconf": confidence[keep],
     }
 
 

@@ -13,6 +13,12 @@ substitutes, each a plain function (image, depth, rng) -> image:
   map        posterised flat regions with a random palette and dark outlines (map-like)
   remap      a random non-monotonic intensity curve (contrast reversals across intensity
              ranges, as between MR and CT)
+  speckle    radar-like: backscatter from surface roughness (smooth roads and water dark,
+             edges and corners bright) times fully developed multiplicative speckle
+             (Gamma, 2-6 looks), log-compressed as SAR products are displayed
+  pseudocolour  low-resolution "uptake" (blurred, remapped intensity) shown through a
+             colour map (jet, hot, rainbow, ...), as PET and SPECT slices are published;
+             the matcher sees its non-monotonic luminance
 A network plugs in as any callable with the same signature, named "module:function" in
 the config (see ``resolve``).
 """
@@ -105,6 +111,38 @@ def remap(image, depth, rng):
     return _rgb(lut[(grey * 255).astype(np.uint8)].astype(np.float32))
 
 
+def speckle(image, depth, rng):
+    grey = cv2.GaussianBlur(_luminance(image), (0, 0), 1.0)
+    gx, gy = cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1)
+    roughness = cv2.GaussianBlur(np.sqrt(gx * gx + gy * gy), (0, 0), rng.uniform(0.7, 2.0))
+    roughness /= np.percentile(roughness, 99) + 1e-6
+    mix = rng.uniform(0.5, 0.9)
+    backscatter = mix * roughness + (1 - mix) * grey ** rng.uniform(1.0, 3.0) + 0.02
+    looks = int(rng.integers(2, 7))
+    intensity = backscatter * rng.gamma(looks, 1.0 / looks, grey.shape).astype(np.float32)
+    gain = rng.uniform(5.0, 30.0)
+    return _rgb(np.log1p(gain * intensity) / np.log1p(gain * np.percentile(intensity, 99.5)))
+
+
+COLOUR_MAPS = (
+    cv2.COLORMAP_JET,
+    cv2.COLORMAP_HOT,
+    cv2.COLORMAP_RAINBOW,
+    cv2.COLORMAP_INFERNO,
+    cv2.COLORMAP_PLASMA,
+)
+
+
+def pseudocolour(image, depth, rng):
+    grey = cv2.GaussianBlur(_luminance(image), (0, 0), rng.uniform(1.0, 4.0))
+    uptake = np.clip((grey - rng.uniform(0.0, 0.4)) / rng.uniform(0.4, 1.0), 0, 1)
+    if rng.random() < 0.5:
+        uptake = 1 - uptake
+    indices = (uptake * 255 + 0.5).astype(np.uint8)
+    bgr = cv2.applyColorMap(indices, COLOUR_MAPS[int(rng.integers(len(COLOUR_MAPS)))])
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
 GENERATORS: Mapping[str, Generator] = {
     "thermal": thermal,
     "night": night,
@@ -112,6 +150,8 @@ GENERATORS: Mapping[str, Generator] = {
     "edges": edges,
     "map": map_like,
     "remap": remap,
+    "speckle": speckle,
+    "pseudocolour": pseudocolour,
 }
 
 

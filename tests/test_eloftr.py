@@ -16,6 +16,8 @@ from matchers.eloftr import (
     ELoFTRMatcher,
     OrientationField,
     build_model,
+    coarse_confidence,
+    dual_softmax_above,
     fine_windows,
 )
 from matchers.registry import REGISTRY
@@ -57,7 +59,8 @@ def test_backbone_and_transformer_match_the_reference(model, io):
 def test_matches_equal_the_reference(model, io, run, threshold):
     with torch.inference_mode():
         out = model(io["image0"], io["image1"], threshold)
-    assert_close(out["conf_matrix"], io["conf_matrix"])
+        c0, c1, _, _ = model.encode(io["image0"], io["image1"])
+    assert_close(coarse_confidence(c0, c1, 0.1), io["conf_matrix"])
     for key in ("b_ids", "i_ids", "j_ids"):
         assert torch.equal(out[key], io[f"{run}.{key}"])
     for ours, theirs in [
@@ -94,13 +97,35 @@ def test_padding_with_masks_equals_the_reference(model, io):
     torch.testing.assert_close(out["mkpts1_f"], io["c.mkpts1_f"], atol=1e-3, rtol=RTOL)
 
 
+@pytest.mark.parametrize("spread", [1.0, 400.0], ids=["fast", "dense-fallback"])
+def test_thresholded_dual_softmax_equals_the_dense_matrix(spread):
+    """The fast path and, when one row lies ~1000 logits below the rest, the dense fallback."""
+    torch.manual_seed(0)
+    f0 = torch.randn(300, 16)
+    f1 = f0[torch.randperm(300)[:250]] + 0.3 * torch.randn(250, 16)
+    f0[7] *= -spread
+    for threshold in (0.1, 0.01):
+        i, j, value = dual_softmax_above(f0, f1, 0.1, threshold)
+        dense = coarse_confidence(f0.T[None, :, :, None], f1.T[None, :, :, None], 0.1)[0]
+        expected = torch.where(dense > threshold)
+        assert len(i) > 20
+        assert torch.equal(i, expected[0]) and torch.equal(j, expected[1])
+        torch.testing.assert_close(value, dense[expected], rtol=1e-4, atol=1e-6)
+
+
 def test_mutual_check_is_optional(io):
     model = build_model(CHECKPOINT)
     with torch.inference_mode():
         loose = model(io["image0"], io["image1"], 0.002)
         mutual = model(io["image0"], io["image1"], 0.002, mutual=True)
+        c0, c1, _, _ = model.encode(io["image0"], io["image1"])
+    dense = coarse_confidence(c0, c1, 0.1)[0]
+    best = (dense == dense.amax(dim=1, keepdim=True)) & (dense == dense.amax(dim=0, keepdim=True))
+    expected = torch.where(best & (dense > 0.002))
     assert len(mutual["i_ids"]) < len(loose["i_ids"])
-    assert len(set(mutual["i_ids"].tolist())) == len(mutual["i_ids"])  # one-to-one
+    inside = set(zip(mutual["i_ids"].tolist(), mutual["j_ids"].tolist()))
+    assert inside <= set(zip(*(e.tolist() for e in expected)))  # less the border cells
+    assert len(inside) > 0.5 * len(expected[0])
 
 
 def test_key_manifest_loads_with_no_missing_or_unexpected_key():

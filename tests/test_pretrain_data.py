@@ -210,6 +210,15 @@ def test_stimuli_are_pixel_aligned_and_pluggable():
             # the structure stays where it was: the step's column differs most
             profile = np.abs(np.diff(grey.mean(0)))
             assert abs(int(profile.argmax()) - 31) <= 2, name
+    # radar: smooth surfaces dark, the edge bright, under multiplicative speckle
+    sar = GENERATORS["speckle"](image, depth, rng).astype(np.float32).mean(2)
+    edge = sar[:, 30:34].mean()
+    assert edge > 3 * sar[:, :24].mean() and edge > 1.1 * sar[:, 40:].mean()
+    assert sar[:, 40:].std() > 5  # speckle, not a flat rendering
+    # pseudo-colour: a colour per side of the edge, changing only near it
+    colour = GENERATORS["pseudocolour"](image, depth, rng).astype(np.float32)
+    assert colour[:, :16].std(axis=(0, 1)).max() < 1 and colour[:, 48:].std(axis=(0, 1)).max() < 1
+    assert np.abs(colour[:, :16].mean((0, 1)) - colour[:, 48:].mean((0, 1))).max() > 30
     assert GENERATORS["depth"](image, None, rng) is None
     assert resolve("pretrain.stimulus:edges") is GENERATORS["edges"]
     with pytest.raises(ValueError):
