@@ -55,7 +55,7 @@ MODEL_CONF: dict[str, Any] = {
 DEFAULT_CONF: dict[str, Any] = {
     **COMMON_CONF,
     "resize_max": 832,  # longest edge the network sees (the paper's evaluation); upscales too
-    "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default)
+    "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default; >= 0.01)
     "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
     "bf16": False,  # bfloat16 autocast on CPU (faster, slightly different outputs)
@@ -63,11 +63,12 @@ DEFAULT_CONF: dict[str, Any] = {
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
 
-# The coarse matrix has cells0 x cells1 entries, held in up to COARSE_COPIES float32 copies
-# (similarity, two softmaxes, their product, when ``dual_softmax_above`` falls back to the
-# dense computation); beyond 2^28 entries (about 5 GB) a pair is refused.
-MAX_COARSE_PAIRS = 2**28
-COARSE_COPIES = 4
+# Coarse matches refined at once by ``ELoFTR.forward`` (each holds a 64 x 100 similarity).
+FINE_CHUNK = 4096
+
+# The matcher's lowest coarse threshold: above it, a cell of image 0 has at most 100
+# candidates (its row softmax sums to 1), which bounds the matches the fine stage refines.
+MIN_COARSE_THRESHOLD = 0.01
 
 # Safetensors metadata key holding the architecture of a model trained by ``pretrain``.
 CONF_METADATA_KEY = "eloftr_conf"
@@ -117,9 +118,7 @@ class RepVGGBlock(nn.Module):
             identity[torch.arange(conv.in_channels), torch.arange(conv.in_channels), 1, 1] = 1.0
             kernel_id, bias_id = _fold_bn(identity, self.rbr_identity)
             kernel, bias = kernel + kernel_id, bias + bias_id
-        self.fused = nn.Conv2d(conv.in_channels, conv.out_channels, 3, conv.stride, 1, bias=True)
-        self.fused.weight.copy_(kernel)
-        self.fused.bias.copy_(bias)
+        self.fused = _conv_of(kernel, bias, conv.stride, 1)
         self.rbr_dense = self.rbr_1x1 = self.rbr_identity = None
 
 
@@ -136,6 +135,15 @@ def _fold_bn(kernel: torch.Tensor, bn: nn.BatchNorm2d) -> tuple[torch.Tensor, to
     std = (bn.running_var + bn.eps).sqrt()
     scale = bn.weight / std
     return kernel * scale.reshape(-1, 1, 1, 1), bn.bias - bn.running_mean * scale
+
+
+@torch.no_grad()
+def _conv_of(kernel: torch.Tensor, bias: torch.Tensor, stride, padding) -> nn.Conv2d:
+    """A convolution with the given (out, in, k, k) kernel and bias."""
+    conv = nn.Conv2d(kernel.shape[1], kernel.shape[0], kernel.shape[2], stride, padding)
+    conv.weight.copy_(kernel)
+    conv.bias.copy_(bias)
+    return conv
 
 
 class OrientationField(nn.Module):
@@ -328,11 +336,20 @@ class ELoFTR(nn.Module):
         self.fine_preprocess = FinePreprocess(self.conf)
 
     def fuse(self) -> ELoFTR:
-        """Fold every RepVGG block into one convolution (call after loading weights) and
-        store convolutions channels-last, which oneDNN runs faster on CPU."""
+        """Fold every RepVGG block into one convolution and the FPN's batch norms into the
+        convolutions before them (call after loading weights; exact in eval mode), and store
+        convolutions channels-last, which oneDNN runs faster on CPU."""
         for module in self.modules():
             if isinstance(module, RepVGGBlock) and module.fused is None:
                 module.fuse()
+        for refine in (self.fine_preprocess.layer2_outconv2, self.fine_preprocess.layer1_outconv2):
+            if isinstance(refine[1], nn.BatchNorm2d):
+                conv = refine[0]
+                kernel, bias = _fold_bn(conv.weight, refine[1])
+                refine[0], refine[1] = (
+                    _conv_of(kernel, bias, conv.stride, conv.padding),
+                    nn.Identity(),
+                )
         return self.to(memory_format=torch.channels_last)
 
     def forward(
@@ -353,9 +370,10 @@ class ELoFTR(nn.Module):
             mutual: keep only mutual nearest neighbours of the coarse matrix.
 
         Returns:
-            conf_matrix_f (M, 64, 64); b_ids, i_ids, j_ids (M,);
-            mkpts0_c, mkpts1_c, stage1_mkpts0, stage1_mkpts1, subpix_offset, mkpts0_f,
-            mkpts1_f (M, 2); mconf (M,).
+            b_ids, i_ids, j_ids (M,); mkpts0_c, mkpts1_c, stage1_mkpts0, stage1_mkpts1,
+            subpix_offset, mkpts0_f, mkpts1_f (M, 2); mconf (M,). The fine stage runs on
+            FINE_CHUNK matches at a time, so memory does not grow with its M x 64 x 100
+            similarity.
         """
         for image in (image0, image1):
             if (
@@ -367,10 +385,18 @@ class ELoFTR(nn.Module):
                 raise ValueError(
                     f"expected (1, 1, H, W) with H, W multiples of 32, got {tuple(image.shape)}"
                 )
+        if not 0 < threshold <= 1:
+            raise ValueError(f"the coarse threshold must be in (0, 1], got {threshold}")
         c0, c1, fine0, fine1 = self.encode(image0, image1, mask0, mask1)
         out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
-        win0, win1 = fine_windows(fine0, fine1, out, self.conf["fine_window"])
-        out.update(fine_matching(win0, win1, out, self.conf))
+        fine = []
+        for start in range(0, max(len(out["i_ids"]), 1), FINE_CHUNK):
+            chunk = {key: value[start : start + FINE_CHUNK] for key, value in out.items()}
+            win0, win1 = fine_windows(fine0, fine1, chunk, self.conf["fine_window"])
+            result = fine_matching(win0, win1, chunk, self.conf)
+            del result["conf_matrix_f"]
+            fine.append(result)
+        out.update({key: torch.cat([part[key] for part in fine]) for key in fine[0]})
         return out
 
     def encode(self, image0, image1, mask0=None, mask1=None):
@@ -467,37 +493,74 @@ def coarse_confidence(feat0, feat1, temperature: float) -> torch.Tensor:
     return similarity.softmax(dim=1) * similarity.softmax(dim=2)
 
 
-# Row or column sums below this would have lost precision to underflow.
-TINY_SUM = 1e-30
+# Entries of the coarse similarity computed at once by ``dual_softmax_above`` (a block of
+# rows): small enough to stay in cache, large enough to keep the per-block overhead low.
+COARSE_BLOCK = 2**18
+
+
+# A column sum of exp(S - max S) below this sends ``dual_softmax_above`` to the exact
+# log-sum-exp passes: what underflow drops from it (entries under 1e-38 each) is then no
+# longer negligible.
+TINY_SUM = 1e-20
 
 
 @torch.no_grad()
 def dual_softmax_above(f0: torch.Tensor, f1: torch.Tensor, temperature: float, threshold: float):
     """Row-major (i, j, confidence) of the entries of the dual-softmax matrix of (L0, C) and
-    (L1, C) features that exceed ``threshold``: ``coarse_confidence`` thresholded, about
-    twice as fast on CPU and with one matrix in memory instead of four.
+    (L1, C) features that exceed ``threshold`` in (0, 1]: ``coarse_confidence`` thresholded,
+    without ever holding the L0 x L1 matrix.
 
-    An entry above the threshold has its row softmax above it too, so only those candidates
-    are evaluated. Row sums come from exp(S - row max), computed in place; column sums from
-    the same matrix weighted by exp(row max - global max), a matrix-vector product. If a row
-    or column lies so far below the best similarity that those sums underflow, the exact
-    dense computation runs instead."""
-    similarity = coarse_similarity(f0, f1, temperature)
-    row_max = similarity.amax(dim=1, keepdim=True)
-    row_scale = (row_max - row_max.max()).exp()
-    exp = similarity.sub_(row_max).exp_()
-    row_sum = exp.sum(dim=1, keepdim=True)
-    col_sum = row_scale.T @ exp  # (1, L1): sum over i of exp(S_ij - max S)
-    if min(float(row_scale.min()), float(col_sum.min())) < TINY_SUM:
-        similarity = coarse_similarity(f0, f1, temperature)
-        confidence = similarity.softmax(dim=0) * similarity.softmax(dim=1)
-        i, j = torch.where(confidence > threshold)
-        return i, j, confidence[i, j]
-    i, j = torch.where(exp > threshold * row_sum)
-    value = exp[i, j]
-    confidence = (value / row_sum[i, 0]) * (value * row_scale[i, 0] / col_sum[0, j])
+    One pass over blocks of rows of the similarity S: the row maxima, exp(S - row max) in
+    place and its row sums; the candidates, entries whose row softmax exceeds the threshold
+    (a superset: the column softmax is at most 1); the column sums of exp(S - max S so far),
+    rescaled whenever the maximum grows. The candidates' column softmax follows at the end.
+    A column whose sum underflows (one far below the best similarity; on real images
+    similarities span under 30) sends the pair to the exact ``_dual_softmax_above_lse``."""
+    rows = max(1, COARSE_BLOCK // len(f1))
+    top = -math.inf
+    col_sum = torch.zeros(1, len(f1), device=f0.device)
+    found = []
+    for start in range(0, len(f0), rows):
+        similarity = coarse_similarity(f0[start : start + rows], f1, temperature)
+        row_max = similarity.amax(dim=1, keepdim=True)
+        exp = similarity.sub_(row_max).exp_()
+        row_sum = exp.sum(dim=1, keepdim=True)
+        i, j = torch.where(exp > threshold * row_sum)
+        found.append((i + start, j, exp[i, j], row_sum[i, 0], row_max[i, 0]))
+        block_top = float(row_max.max())
+        if block_top > top:
+            col_sum *= math.exp(top - block_top)
+            top = block_top
+        col_sum += (row_max - top).exp().T @ exp
+    if float(col_sum.min()) < TINY_SUM:
+        return _dual_softmax_above_lse(f0, f1, temperature, threshold)
+    i, j, value, row_sum, row_max = (torch.cat(parts) for parts in zip(*found, strict=True))
+    confidence = (value / row_sum) * (value * (row_max - top).exp() / col_sum[0, j])
     keep = confidence > threshold
     return i[keep], j[keep], confidence[keep]
+
+
+def _dual_softmax_above_lse(f0, f1, temperature: float, threshold: float):
+    """``dual_softmax_above`` in two passes over blocks of rows, for any spread of the
+    similarity: each row's and column's log-sum-exp first, then the entries whose row
+    softmax and then whose confidence exp(2 S - row lse - column lse) exceed the threshold."""
+    rows = max(1, COARSE_BLOCK // len(f1))
+    blocks = range(0, len(f0), rows)
+    row_lse = torch.empty(len(f0), device=f0.device)
+    col_lse = torch.full((len(f1),), -math.inf, device=f0.device)
+    for start in blocks:
+        similarity = coarse_similarity(f0[start : start + rows], f1, temperature)
+        row_lse[start : start + rows] = similarity.logsumexp(dim=1)
+        col_lse = torch.logaddexp(col_lse, similarity.logsumexp(dim=0))
+    log_threshold = math.log(threshold)
+    found = []
+    for start in blocks:
+        similarity = coarse_similarity(f0[start : start + rows], f1, temperature)
+        i, j = torch.where(similarity > row_lse[start : start + rows, None] + log_threshold)
+        log_confidence = 2 * similarity[i, j] - row_lse[i + start] - col_lse[j]
+        keep = log_confidence > log_threshold
+        found.append((i[keep] + start, j[keep], log_confidence[keep].exp()))
+    return tuple(torch.cat(parts) for parts in zip(*found, strict=True))
 
 
 def cell_origins(ids: torch.Tensor, width: int, step: int) -> torch.Tensor:
@@ -671,7 +734,6 @@ class ELoFTRMatcher(Matcher):
         """Resize to ``resize_max`` (up or down), pad to multiples of 32 with masks, run the
         network, map its coordinates back to original pixels."""
         prepared = [self._prepare(image) for image in (image0, image1)]
-        self._check_memory(*(tensor.shape[2] * tensor.shape[3] // 64 for tensor, *_ in prepared))
         with (
             torch.inference_mode(),
             torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
@@ -679,7 +741,7 @@ class ELoFTRMatcher(Matcher):
             out = self.model(
                 prepared[0][0],
                 prepared[1][0],
-                float(self.conf["match_threshold"]),
+                max(float(self.conf["match_threshold"]), MIN_COARSE_THRESHOLD),
                 prepared[0][1],
                 prepared[1][1],
                 bool(self.conf["mutual"]),
@@ -691,19 +753,6 @@ class ELoFTRMatcher(Matcher):
             prepared[0][2].to_original(points[0]),
             prepared[1][2].to_original(points[1]),
             out["mconf"].float().cpu().numpy(),
-        )
-
-    def _check_memory(self, cells0: int, cells1: int) -> None:
-        """Refuse, with the resolution that fits, a pair whose coarse matrix (every cell of
-        image 0 against every cell of image 1) would not fit in memory."""
-        if cells0 * cells1 <= MAX_COARSE_PAIRS:
-            return
-        gigabytes = COARSE_COPIES * 4 * cells0 * cells1 / 2**30
-        fitting = int(self.conf["resize_max"] * (MAX_COARSE_PAIRS / (cells0 * cells1)) ** 0.25)
-        raise ValueError(
-            f"ELoFTR at {self.conf['resize_max']} px compares {cells0} x {cells1} coarse cells, "
-            f"about {gigabytes:.0f} GB of memory; lower the matching resolution to "
-            f"{fitting // 32 * 32} px or less."
         )
 
     def _prepare(self, image: np.ndarray):

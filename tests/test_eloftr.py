@@ -9,6 +9,7 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+from matchers import eloftr
 from matchers.eloftr import (
     OFFICIAL_OFFSET,
     WEIGHTS,
@@ -17,7 +18,6 @@ from matchers.eloftr import (
     OrientationField,
     build_model,
     coarse_confidence,
-    dual_softmax_above,
     fine_windows,
 )
 from matchers.registry import REGISTRY
@@ -97,15 +97,19 @@ def test_padding_with_masks_equals_the_reference(model, io):
     torch.testing.assert_close(out["mkpts1_f"], io["c.mkpts1_f"], atol=1e-3, rtol=RTOL)
 
 
-@pytest.mark.parametrize("spread", [1.0, 400.0], ids=["fast", "dense-fallback"])
-def test_thresholded_dual_softmax_equals_the_dense_matrix(spread):
-    """The fast path and, when one row lies ~1000 logits below the rest, the dense fallback."""
+@pytest.mark.parametrize("exact", [False, True], ids=["one-pass", "log-sum-exp"])
+@pytest.mark.parametrize("spread", [1.0, 400.0], ids=["real-like", "one-row-far-off"])
+def test_thresholded_dual_softmax_equals_the_dense_matrix(monkeypatch, exact, spread):
+    """Blocks of 7 rows; with one row ~1000 logits off, the one-pass sums would underflow
+    and the exact log-sum-exp passes take over."""
+    monkeypatch.setattr(eloftr, "COARSE_BLOCK", 7 * 250)
     torch.manual_seed(0)
     f0 = torch.randn(300, 16)
     f1 = f0[torch.randperm(300)[:250]] + 0.3 * torch.randn(250, 16)
     f0[7] *= -spread
+    above = eloftr._dual_softmax_above_lse if exact else eloftr.dual_softmax_above
     for threshold in (0.1, 0.01):
-        i, j, value = dual_softmax_above(f0, f1, 0.1, threshold)
+        i, j, value = above(f0, f1, 0.1, threshold)
         dense = coarse_confidence(f0.T[None, :, :, None], f1.T[None, :, :, None], 0.1)[0]
         expected = torch.where(dense > threshold)
         assert len(i) > 20
@@ -123,8 +127,8 @@ def test_mutual_check_is_optional(io):
     best = (dense == dense.amax(dim=1, keepdim=True)) & (dense == dense.amax(dim=0, keepdim=True))
     expected = torch.where(best & (dense > 0.002))
     assert len(mutual["i_ids"]) < len(loose["i_ids"])
-    inside = set(zip(mutual["i_ids"].tolist(), mutual["j_ids"].tolist()))
-    assert inside <= set(zip(*(e.tolist() for e in expected)))  # less the border cells
+    inside = set(zip(mutual["i_ids"].tolist(), mutual["j_ids"].tolist(), strict=True))
+    assert inside <= set(zip(*(e.tolist() for e in expected), strict=True))  # less the border
     assert len(inside) > 0.5 * len(expected[0])
 
 
@@ -153,10 +157,11 @@ def test_matcher_maps_to_original_pixels(io):
     """Wrapper output = network output + 3.5, then the resize mapping, in original pixels."""
     model = build_model(CHECKPOINT)
     with torch.inference_mode():
-        raw = model(io["image0"], io["image1"], 0.002)
+        raw = model(io["image0"], io["image1"], 0.01)
     expected = rows(raw["mkpts0_f"].numpy(), raw["mkpts1_f"].numpy()) + OFFICIAL_OFFSET
+    assert len(expected) > 20
     grey = [(io[k][0, 0].numpy() * 255).round().astype(np.uint8) for k in ("image0", "image1")]
-    matcher = ELoFTRMatcher(weights=str(CHECKPOINT), resize_max=320, match_threshold=0.002)
+    matcher = ELoFTRMatcher(weights=str(CHECKPOINT), resize_max=320, match_threshold=0.01)
     same = matcher.match(*grey)
     np.testing.assert_allclose(rows(same.kpts0, same.kpts1), expected, atol=1e-4)
     big = [np.repeat(np.repeat(g, 2, 0), 2, 1) for g in grey]  # 640x512: the network sees 320x256
@@ -171,7 +176,7 @@ def test_matcher_pads_odd_sizes_and_keeps_matches_inside(io):
         (io[k][0, 0].numpy() * 255).round().astype(np.uint8)[:250, :300]
         for k in ("image0", "image1")
     ]
-    matches = ELoFTRMatcher(weights=str(CHECKPOINT), resize_max=300, match_threshold=0.002).match(
+    matches = ELoFTRMatcher(weights=str(CHECKPOINT), resize_max=300, match_threshold=0.01).match(
         *grey
     )
     assert len(matches) > 20

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from matchers.eloftr import MIN_COARSE_THRESHOLD
 from matchers.geometry import EstimatorOptions, warp_image
 from matchers.imageio import load_image
 from matchers.metrics import corner_error
@@ -69,8 +70,20 @@ def test_shipped_weights_register_across_an_appearance_change(appearance):
     assert _corner_error(create_matcher("eloftr-tiny"), image0, image1, H) < 5.0
 
 
-def test_a_resolution_beyond_memory_is_refused_with_one_that_fits():
-    matcher = create_matcher("eloftr-tiny", resize_max=1600)
-    image = np.full((1200, 1600, 3), 128, np.uint8)
-    with pytest.raises(ValueError, match=r"30400 x 30400 coarse cells.*1152 px or less"):
-        matcher.match(image, image)
+def test_high_resolutions_run_without_the_dense_coarse_matrix():
+    """At 1280 px (this example is 4:3) the coarse matrix has 19200 x 19200 entries, 1.4 GB
+    as float32 and four times that in a dense dual softmax; it is never held, so the pair
+    simply runs (the dense implementation refused it)."""
+    image0, image1, H = _warped_example()
+    matcher = create_matcher("eloftr-tiny", resize_max=1280)
+    assert _corner_error(matcher, image0, image1, H) < 5.0
+
+
+def test_a_zero_threshold_is_floored_so_the_fine_stage_stays_bounded():
+    image0, image1, _ = _warped_example()
+    matches = [
+        create_matcher("eloftr-tiny", resize_max=320, match_threshold=t).match(image0, image1)
+        for t in (0.0, MIN_COARSE_THRESHOLD)
+    ]
+    assert len(matches[0]) == len(matches[1]) > 100
+    np.testing.assert_array_equal(matches[0].kpts1, matches[1].kpts1)
