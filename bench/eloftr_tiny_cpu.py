@@ -2,7 +2,8 @@
 
 Times ``create_matcher("eloftr-tiny").match`` (grey conversion, resize to 640, padding,
 network, mapping back) on graf1 / graf3 resized to 640x480 (a synthetic textured pair
-when the data is absent), median over repeats after one warm-up, for each thread count;
+when the data is absent), median over round-robin repeats after one warm-up, for each
+thread count;
 with bf16 autocast too, and SIFT on the same pair for scale, with the load average (the
 machines are shared). Prints the figures; never a pass/fail.
 
@@ -37,14 +38,17 @@ def test_pair() -> tuple[np.ndarray, np.ndarray]:
     return tuple(cv2.resize(im, (640, 480), interpolation=cv2.INTER_AREA) for im in images)
 
 
-def seconds_per_pair(matcher, pair, repeats: int) -> tuple[float, int]:
-    matches = matcher.match(*pair)  # warm-up
-    times = []
+def seconds_per_pair(matchers: dict, pair, repeats: int) -> dict[str, tuple[float, int]]:
+    """Median seconds and match count per matcher, timed round-robin (each round times every
+    matcher once) after one warm-up each, so drift in the machine's load hits all alike."""
+    counts = {label: len(matcher.match(*pair)) for label, matcher in matchers.items()}
+    times: dict[str, list[float]] = {label: [] for label in matchers}
     for _ in range(repeats):
-        start = time.perf_counter()
-        matcher.match(*pair)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), len(matches)
+        for label, matcher in matchers.items():
+            start = time.perf_counter()
+            matcher.match(*pair)
+            times[label].append(time.perf_counter() - start)
+    return {label: (statistics.median(times[label]), counts[label]) for label in matchers}
 
 
 def main() -> None:
@@ -70,11 +74,10 @@ def main() -> None:
     ]
     if args.compare:
         timed.append(("compared", "eloftr-tiny", {"weights": str(args.compare)}))
+    matchers = {label: create_matcher(name, **options) for label, name, options in timed}
     for threads in args.threads:
         torch.set_num_threads(threads)
-        for label, name, options in timed:
-            matcher = create_matcher(name, **options)
-            median, count = seconds_per_pair(matcher, pair, args.repeats)
+        for label, (median, count) in seconds_per_pair(matchers, pair, args.repeats).items():
             print(f"  {label:12s} {threads} thread(s): {median:.3f} s/pair, {count} matches")
     print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
 

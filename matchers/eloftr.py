@@ -58,13 +58,13 @@ DEFAULT_CONF: dict[str, Any] = {
     "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default; >= 0.01)
     "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
-    "bf16": False,  # bfloat16 autocast on CPU (faster, slightly different outputs)
+    "bf16": False,  # bfloat16 autocast on CPU (~2x faster, measurably less accurate: README)
     "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
 
 # Coarse matches refined at once by ``ELoFTR.forward`` (each holds a 64 x 100 similarity).
-FINE_CHUNK = 4096
+FINE_CHUNK = 1024
 
 # The matcher's lowest coarse threshold: above it, a cell of image 0 has at most 100
 # candidates (its row softmax sums to 1), which bounds the matches the fine stage refines.
@@ -165,7 +165,8 @@ class OrientationField(nn.Module):
         smooth = F.conv2d(F.pad(image, (2, 2, 2, 2), mode="replicate"), self.smooth)
         gx, gy = F.conv2d(F.pad(smooth, (1, 1, 1, 1), mode="replicate"), self.sobel).unbind(1)
         magnitude = torch.sqrt(gx * gx + gy * gy + 1e-12)
-        local = F.avg_pool2d(magnitude[:, None], 9, stride=1, padding=4, count_include_pad=False)
+        local = F.avg_pool2d(magnitude[:, None], (9, 1), 1, (4, 0), count_include_pad=False)
+        local = F.avg_pool2d(local, (1, 9), 1, (0, 4), count_include_pad=False)  # separable
         floor = 0.1 * magnitude.mean(dim=(1, 2), keepdim=True)[:, None] + 1e-3
         scale = 1.0 / (local + floor)
         cos2, sin2 = (gx * gx - gy * gy) / magnitude, 2.0 * gx * gy / magnitude
