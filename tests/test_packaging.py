@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = shutil.ignore_patterns(
     ".git", ".venv", "runs", "out", "build", "dist", "*.egg-info", "__pycache__", ".*_cache"
@@ -17,14 +15,13 @@ SKIP = shutil.ignore_patterns(
 
 
 def test_a_wheel_installs_the_default_model_and_the_examples(tmp_path):
-    setuptools = pytest.importorskip("setuptools")
-    if int(setuptools.__version__.split(".")[0]) < 68:
-        pytest.skip("building without isolation needs setuptools >= 68 (pyproject.toml)")
+    """Built as pip builds the editable install: in isolation, with the build backend from
+    the package registry (or pip's cache)."""
     source = tmp_path / "source"
     shutil.copytree(ROOT, source, ignore=SKIP)
     pip = [sys.executable, "-m", "pip", "-q"]
     subprocess.run(
-        [*pip, "wheel", str(source), "--no-deps", "--no-build-isolation", "-w", tmp_path],
+        [*pip, "wheel", str(source), "--no-deps", "-w", tmp_path],
         check=True,
     )
     (wheel,) = tmp_path.glob("*.whl")
