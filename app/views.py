@@ -95,7 +95,8 @@ def info_markdown(outcome: PairOutcome) -> str:
         )
         if geometry.num_inliers < reliable_inliers(geometry.model):
             lines.append(
-                f"⚠ Only {geometry.num_inliers} inliers (a {geometry.model} needs "
+                f"⚠ Only {geometry.num_inliers} inliers "
+                f"({'an' if geometry.model[0] in 'aeiou' else 'a'} {geometry.model} needs "
                 f"{MIN_MATCHES[geometry.model]}): treat this transform as unreliable."
             )
         elif geometry.model in ("affine", "similarity", "homography"):

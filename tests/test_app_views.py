@@ -36,7 +36,7 @@ def test_info_reports_counts_and_warns_on_barely_determined_fits(tmp_path):
         "sift",
         EstimatorOptions("affine"),
     )
-    assert "unreliable" in views.info_markdown(few)
+    assert "(an affine needs 3): treat this transform as unreliable" in views.info_markdown(few)
 
 
 def test_views_are_display_sized_rgb(tmp_path):
