@@ -91,7 +91,7 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
 
 
 def test_example_gallery_and_a_bad_upload(page, tmp_path):
-    page.get_by_text("Histology: synthetic tissue, affine").click()
+    page.get_by_text("Landmarks: BIRL artificial image, affine").click()
     page.locator("#preview1 img").first.wait_for()
     page.locator("#match").click()
     wait_for_info(page, r"\d+ inliers of the affine fit")
