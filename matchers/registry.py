@@ -15,7 +15,8 @@ from typing import Any
 from .base import Matcher
 
 DEFAULT_MATCHER = "eloftr-tiny"
-# The small ELoFTR trained by ``matchanything train`` (configs/train/tiny-orientation.json).
+# The small ELoFTR trained by ``matchanything train`` (configs/train/tiny-orientation.json,
+# then tiny-orientation-finetune.json; see assets/eloftr_tiny/README.md).
 TINY_ELOFTR = Path(__file__).resolve().parents[1] / "assets" / "eloftr_tiny" / "model.safetensors"
 
 
