@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_match(args) -> int:
     from .export import write_exports
-    from .pipeline import match_pair, summary_line
+    from .pipeline import match_pair, reliability_warning, summary_line
 
     image0 = load_image(args.image0, max_pixels=args.max_pixels)
     image1 = load_image(args.image1, max_pixels=args.max_pixels)
@@ -307,6 +307,9 @@ def run_match(args) -> int:
             progress,
         )
     print(summary_line(outcome))
+    warning = reliability_warning(outcome)
+    if warning:
+        print(f"warning: {warning}")
     out = args.out or Path("matchanything_output") / f"{args.image0.stem}__{args.image1.stem}"
     written = write_exports(outcome, out)
     print(f"wrote {len(written)} files to {out}: {', '.join(p.name for p in written)}")

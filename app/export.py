@@ -16,7 +16,7 @@ from matchers import render
 from matchers.imageio import LoadedImage
 
 from . import pipeline
-from .pipeline import PairOutcome
+from .pipeline import PairOutcome, reliability_warning
 
 CONVENTION = (
     "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel; "
@@ -90,6 +90,8 @@ def transform_json(outcome: PairOutcome) -> dict:
         "reason": geometry.reason,
         "num_matches": len(outcome.matches),
         "num_inliers": geometry.num_inliers,
+        "chance_inliers": outcome.chance_inliers if geometry.success else None,
+        "warning": reliability_warning(outcome),
         "estimator": {
             "method": options.method,
             "threshold_px": options.threshold,

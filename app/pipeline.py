@@ -18,9 +18,19 @@ from matchers.geometry import (
     Geometry,
     fundamental_from_essential,
     rectify_pair,
+    stretch,
 )
 from matchers.imageio import LoadedImage
 from matchers.types import Matches
+
+# A fit is trusted only with clearly more inliers than the same fit finds on the matches
+# paired at random. At 2x, bench/reliability_calibration.py flags 76 of 79 wrong and 5 of
+# 149 right homographies of fresh synthetic pairs (ELoFTR-tiny and SIFT, with and without
+# cross-modal stimulus).
+RELIABLE_FACTOR = 2.0
+# A planar fit stretching image 0 more unevenly than this (at its centre) is flagged; true
+# transforms of the development data stay below 1.6 (SRIF 1.0, Oxford graf 1.6).
+MAX_STRETCH = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +64,12 @@ class PairOutcome:
             affine=self.geometry,
             estimator=self.options,
         )
+
+    @cached_property
+    def chance_inliers(self) -> int:
+        """Inliers the same fit finds on these matches paired at random."""
+        matches = self.matches
+        return self.options.chance_inliers(matches.kpts0, matches.kpts1, self.K0, self.K1)
 
     @cached_property
     def warped_views(self) -> dict[str, np.ndarray]:
@@ -138,6 +154,28 @@ def _fitted(
         K1,
         nonrigid,
     )
+
+
+def reliability_warning(outcome: PairOutcome) -> str | None:
+    """Why a successful fit should not be trusted, or None: too few inliers for chance
+    to be ruled out, or a planar warp that squashes image 0 as wrong fits do."""
+    geometry = outcome.geometry
+    if not geometry.success:
+        return None
+    chance = outcome.chance_inliers
+    if geometry.num_inliers < RELIABLE_FACTOR * chance:
+        return (
+            f"{geometry.num_inliers} inliers, not clearly more than the {chance} the same fit "
+            "finds on these matches paired at random: treat this transform as unreliable."
+        )
+    if geometry.model in PLANAR_MODELS:
+        ratio = stretch(geometry.matrix, (outcome.image0.width / 2, outcome.image0.height / 2))
+        if ratio > MAX_STRETCH:
+            return (
+                f"The {geometry.model} stretches image 0 {ratio:.1f} times more in one "
+                "direction than in the other, as a wrong fit does: treat it as unreliable."
+            )
+    return None
 
 
 def summary_line(outcome: PairOutcome) -> str:

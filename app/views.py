@@ -11,7 +11,6 @@ import zipfile
 import numpy as np
 
 from matchers import render
-from matchers.geometry import MIN_MATCHES, stretch
 from matchers.resize import resize_longest_edge
 
 from . import pipeline
@@ -20,9 +19,6 @@ from .pipeline import PairOutcome
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720
-# A planar fit stretching image 0 more unevenly than this (at its centre) is flagged; true
-# transforms of the development data stay below 1.6 (SRIF 1.0, Oxford graf 1.6).
-MAX_STRETCH = 3.0
 
 
 def for_display(image: np.ndarray | None) -> np.ndarray | None:
@@ -93,19 +89,9 @@ def info_markdown(outcome: PairOutcome) -> str:
             f"({outcome.options.method}, {outcome.options.threshold:g} px) in "
             f"{outcome.estimate_seconds * 1000:.0f} ms"
         )
-        if geometry.num_inliers < reliable_inliers(geometry.model):
-            lines.append(
-                f"⚠ Only {geometry.num_inliers} inliers "
-                f"({'an' if geometry.model[0] in 'aeiou' else 'a'} {geometry.model} needs "
-                f"{MIN_MATCHES[geometry.model]}): treat this transform as unreliable."
-            )
-        elif geometry.model in ("affine", "similarity", "homography"):
-            ratio = stretch(geometry.matrix, (image0.width / 2, image0.height / 2))
-            if ratio > MAX_STRETCH:
-                lines.append(
-                    f"⚠ The {geometry.model} stretches image 0 {ratio:.1f} times more in one "
-                    "direction than in the other, as a wrong fit does: treat it as unreliable."
-                )
+        warning = pipeline.reliability_warning(outcome)
+        if warning:
+            lines.append(f"⚠ {warning}")
     else:
         lines.append(f"**No {geometry.model}**: {geometry.reason}")
     if outcome.nonrigid:
@@ -120,11 +106,6 @@ def nonrigid_line(outcome: PairOutcome) -> str:
     if registration.forward is None:
         return f"Non-rigid warp: {registration.reason}; the warp stays affine."
     return f"Non-rigid warp: B-spline fitted to {registration.matches_used} matches."
-
-
-def reliable_inliers(model: str) -> int:
-    """Fewer inliers than this barely over-determine the model: warn the user."""
-    return max(2 * MIN_MATCHES[model], 8)
 
 
 def export_zip(outcome: PairOutcome) -> bytes:

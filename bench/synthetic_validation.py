@@ -4,10 +4,13 @@ Draws pairs with a seed the training never uses (homography and depth sources, w
 without stimulus), matches them at the training crop size and prints, per coarse
 threshold and mutual setting, the mean number of matches and the fraction within 3 px
 of the ground-truth flow (among matches whose image-0 pixel has ground truth). This is
-how the shipped model's default threshold was chosen (no evaluation set is involved).
+how the shipped model's default threshold and resolution were chosen (no evaluation set is
+involved). ``--size`` draws larger pairs than the training crops and ``--resize`` runs the
+matcher at other resolutions, to see how the model transfers to the sizes it is run at.
 
     python bench/synthetic_validation.py WEIGHTS.safetensors [--config configs/train/tiny.json]
                                          [--pairs 24] [--stimulus 1.0]
+                                         [--size 512 --resize 256 384 512 --tolerance 6]
 """
 
 from __future__ import annotations
@@ -29,6 +32,11 @@ def main() -> None:
     parser.add_argument(
         "--stimulus", type=float, help="stimulus probability (default: the config's)"
     )
+    parser.add_argument("--size", type=int, help="pair side (default: the config's crop)")
+    parser.add_argument(
+        "--resize", type=int, nargs="+", help="matcher resize_max values (default: --size)"
+    )
+    parser.add_argument("--tolerance", type=float, default=3.0, help="px at the pair's size")
     args = parser.parse_args()
 
     import torch
@@ -39,21 +47,23 @@ def main() -> None:
 
     torch.set_num_threads(1)
     overrides: dict = {"data": {"weights": {"homography": 0.7, "depth": 0.3}}}
+    if args.size is not None:
+        overrides["data"]["crop"] = args.size
     if args.stimulus is not None:
         overrides["stimulus"] = {"probability": args.stimulus}
     config = load_config(args.config, overrides)
     factory = PairFactory(config.data, config.stimulus)
     rng = np.random.default_rng(args.seed)
     pairs = [factory(rng) for _ in range(args.pairs)]
-    crop = config.data.crop
-    for mutual in (False, True):
+    trained = load_config(args.config).data.crop
+    for resize, mutual in [(r, m) for r in args.resize or [config.data.crop] for m in (False, True)]:
         matcher = create_matcher(
             "eloftr-tiny",
             weights=str(args.weights),
-            resize_max=crop,
+            resize_max=resize,
             match_threshold=0.01,  # the lowest threshold listed below
             mutual=mutual,
-            model={"npe": (crop, crop, crop, crop)},
+            model={"npe": (trained, trained, resize, resize)},
         )
         found = [matcher.match(p.image0, p.image1) for p, _ in pairs]
         for threshold in (0.01, 0.02, 0.05, 0.1, 0.2, 0.3):
@@ -67,10 +77,10 @@ def main() -> None:
                     known = np.isfinite(truth).all(1)  # matches where the GT is defined
                     if known.any():
                         error = np.linalg.norm(truth[known] - kept.kpts1[known], axis=1)
-                        precisions.append(np.mean(error < 3.0))
+                        precisions.append(np.mean(error < args.tolerance))
             print(
-                f"mutual {mutual!s:5s} threshold {threshold:.2f}: {np.mean(counts):7.1f} "
-                f"matches/pair, precision@3px {np.mean(precisions) if precisions else 0:.3f}"
+                f"resize {resize} mutual {mutual!s:5s} threshold {threshold:.2f}: {np.mean(counts):7.1f} "
+                f"matches/pair, precision@{args.tolerance:g}px {np.mean(precisions) if precisions else 0:.3f}"
             )
 
 

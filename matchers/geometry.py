@@ -92,6 +92,18 @@ class EstimatorOptions:
             scores,
         )
 
+    def chance_inliers(self, kpts0, kpts1, K0=None, K1=None, trials: int = 5) -> int:
+        """The most inliers this fit finds on the same points paired at random (kpts1
+        shuffled, seeded), over ``trials`` shuffles: how many matches a wrong model
+        explains by chance, given how many there are and where they lie. A fit with not
+        clearly more inliers than this is no evidence of the transform."""
+        rng = np.random.default_rng(RANSAC_SEED)
+        kpts1 = np.asarray(kpts1).reshape(-1, 2)
+        return max(
+            self.fit(kpts0, kpts1[rng.permutation(len(kpts1))], K0=K0, K1=K1).num_inliers
+            for _ in range(trials)
+        )
+
 
 def estimate_geometry(
     kpts0: np.ndarray,

@@ -24,7 +24,7 @@ def outcome_for(tmp_path, model="affine"):
     )
 
 
-def test_info_reports_counts_and_warns_on_barely_determined_fits(tmp_path):
+def test_info_reports_counts_and_warns_on_fits_chance_explains(tmp_path):
     outcome = outcome_for(tmp_path)
     text = views.info_markdown(outcome)
     assert f"**{len(outcome.matches)} matches**" in text and "affine fit" in text
@@ -36,7 +36,18 @@ def test_info_reports_counts_and_warns_on_barely_determined_fits(tmp_path):
         "sift",
         EstimatorOptions("affine"),
     )
-    assert "(an affine needs 3): treat this transform as unreliable" in views.info_markdown(few)
+    assert "paired at random: treat this transform as unreliable" in views.info_markdown(few)
+    shuffled = np.random.default_rng(0).permutation(len(outcome.matches))
+    matches = outcome.matches
+    scrambled = Matches(matches.kpts0, matches.kpts1[shuffled], matches.confidence)
+    noise = reestimate_with(outcome, scrambled)
+    assert noise.geometry.success and "paired at random" in views.info_markdown(noise)
+
+
+def reestimate_with(outcome, matches):
+    """The outcome refitted on other matches."""
+    geometry = outcome.options.fit(matches.kpts0, matches.kpts1, matches.confidence)
+    return dataclasses.replace(outcome, matches=matches, geometry=geometry)
 
 
 def test_views_are_display_sized_rgb(tmp_path):

@@ -63,6 +63,19 @@ def test_planar_models_recover_known_transform(model, method):
         np.testing.assert_allclose(result.matrix[2], [0, 0, 1])
 
 
+@pytest.mark.parametrize("model", list(TRANSFORMS))
+def test_chance_inliers_separate_a_true_fit_from_random_matches(model):
+    options = EstimatorOptions(model)
+    points0, points1, truth = with_outliers(TRANSFORMS[model], outlier_fraction=0.9)
+    fit = options.fit(points0, points1)
+    chance = options.chance_inliers(points0, points1)
+    assert fit.num_inliers >= truth.sum() - 2 and fit.num_inliers > 2 * chance
+    assert chance == options.chance_inliers(points0, points1)  # seeded
+    random1 = RNG.uniform(0, 500, points1.shape)
+    lucky = options.fit(points0, random1).num_inliers
+    assert 0 < lucky < 2 * options.chance_inliers(points0, random1)
+
+
 def test_unsupported_method_is_a_programming_error():
     with pytest.raises(ValueError, match="supports"):
         estimate_geometry(np.zeros((10, 2)), np.zeros((10, 2)), "similarity", "magsac")
