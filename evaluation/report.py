@@ -48,7 +48,7 @@ def format_table(summaries: Sequence[Summary], thresholds=THRESHOLDS) -> str:
 
 
 def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
-    """One row per pair: matches, inliers, error, rTRE, time."""
+    """One row per pair: matches, inliers (and by chance), error, rTRE, time."""
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(
@@ -58,6 +58,7 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                 "matcher",
                 "num_matches",
                 "num_inliers",
+                "chance_inliers",
                 "error_px",
                 "rtre_mean",
                 "rtre_median",
@@ -75,6 +76,7 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                     r.matcher,
                     r.num_matches,
                     r.num_inliers,
+                    r.chance_inliers,
                     f"{r.error:.4f}",
                     "" if r.rtre is None else f"{r.rtre['mean']:.6f}",
                     "" if r.rtre is None else f"{r.rtre['median']:.6f}",

@@ -40,6 +40,7 @@ class PairResult:
     matcher: str
     num_matches: int
     num_inliers: int
+    chance_inliers: int  # inliers of the same fit on the matches paired at random
     error: float  # pixels; inf when the fit failed
     reason: str  # why the fit failed, empty otherwise
     seconds: float  # matching time
@@ -104,6 +105,7 @@ def evaluate_pair(
         matcher_name,
         len(matches),
         geometry.num_inliers,
+        options.chance_inliers(matches.kpts0, matches.kpts1) if geometry.success else 0,
         error if np.isfinite(error) else float("inf"),
         geometry.reason,
         seconds,

@@ -63,6 +63,7 @@ def test_match_writes_consistent_exports(pair_files, tmp_path, capsys):
     transform = json.loads((out / "transform.json").read_text())
     assert len(rows) == matches["num_matches"] == transform["num_matches"] > 20
     assert sum(int(r["inlier"]) for r in rows) == transform["num_inliers"] == sum(matches["inlier"])
+    assert transform["num_inliers"] > 2 * transform["chance_inliers"] and not transform["warning"]
     assert matches["image0"]["width"] == 320 and len(matches["image0"]["sha256"]) == 64
     np.testing.assert_allclose(
         np.array(transform["matrix"])[:2], A_0to1, atol=0.05 * np.abs(A_0to1).max()
@@ -144,7 +145,9 @@ def test_eval_prints_table_and_writes_reports(tmp_path, capsys):
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert [row["matcher"] for row in summary] == ["sift", "orb"]
     assert all(float(row["SR@5"]) == 1.0 for row in summary)
-    assert len(list(csv.DictReader(open(out / "pairs.csv")))) == 6
+    pairs = list(csv.DictReader(open(out / "pairs.csv")))
+    assert len(pairs) == 6
+    assert all(int(r["num_inliers"]) > 2 * int(r["chance_inliers"]) > 0 for r in pairs)
     assert (out / "success_rate.png").stat().st_size > 5000
 
 
