@@ -161,7 +161,12 @@ class OrientationField(nn.Module):
         self.register_buffer("sobel", torch.stack([sobel, sobel.T])[:, None], persistent=False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """(N, 1, H, W) grey in [0, 1] -> (N, 3, H, W)."""
+        """(N, 1, H, W) grey in [0, 1] -> (N, 3, H, W), in float32 under bf16 autocast too
+        (its divisions by the magnitude lose too much in bf16)."""
+        with torch.autocast(image.device.type, enabled=False):
+            return self._field(image.float())
+
+    def _field(self, image: torch.Tensor) -> torch.Tensor:
         smooth = F.conv2d(F.pad(image, (2, 2, 2, 2), mode="replicate"), self.smooth)
         gx, gy = F.conv2d(F.pad(smooth, (1, 1, 1, 1), mode="replicate"), self.sobel).unbind(1)
         magnitude = torch.sqrt(gx * gx + gy * gy + 1e-12)
@@ -389,6 +394,13 @@ class ELoFTR(nn.Module):
         if not 0 < threshold <= 1:
             raise ValueError(f"the coarse threshold must be in (0, 1], got {threshold}")
         c0, c1, fine0, fine1 = self.encode(image0, image1, mask0, mask1)
+        # Matching always in float32: under bf16 autocast its softmaxes move matches.
+        with torch.autocast(c0.device.type, enabled=False):
+            features = (t.float() for t in (c0, c1, fine0, fine1))
+            return self._match_features(*features, threshold, mask0, mask1, mutual)
+
+    def _match_features(self, c0, c1, fine0, fine1, threshold, mask0, mask1, mutual):
+        """Coarse matches of the encoded features, refined by the fine stage in chunks."""
         out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
         fine = []
         for start in range(0, max(len(out["i_ids"]), 1), FINE_CHUNK):

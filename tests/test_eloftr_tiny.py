@@ -87,3 +87,18 @@ def test_a_zero_threshold_is_floored_so_the_fine_stage_stays_bounded():
     ]
     assert len(matches[0]) == len(matches[1]) > 100
     np.testing.assert_array_equal(matches[0].kpts1, matches[1].kpts1)
+
+
+def test_bf16_keeps_the_input_layer_and_the_matching_in_float32():
+    import torch
+
+    matcher, fast = create_matcher("eloftr-tiny"), create_matcher("eloftr-tiny", bf16=True)
+    image = torch.rand(1, 1, 64, 64)
+    with torch.autocast("cpu", torch.bfloat16):
+        assert matcher.model.backbone.input(image).dtype == torch.float32
+    image0, image1, H = _warped_example()
+    exact, rounded = matcher.match(image0, image1), fast.match(image0, image1)
+    cells = {tuple(p) for p in np.round(exact.kpts0).astype(int)}
+    shared = np.mean([tuple(p) in cells for p in np.round(rounded.kpts0).astype(int)])
+    assert shared > 0.9 and rounded.confidence.dtype == np.float32
+    assert _corner_error(fast, image0, image1, H) < 5.0
