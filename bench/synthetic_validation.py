@@ -11,6 +11,7 @@ matcher at other resolutions, to see how the model transfers to the sizes it is 
     python bench/synthetic_validation.py WEIGHTS.safetensors [--config configs/train/tiny.json]
                                          [--pairs 24] [--stimulus 1.0]
                                          [--size 512 --resize 256 384 512 --tolerance 6]
+                                         [--bf16]
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def main() -> None:
         "--resize", type=int, nargs="+", help="matcher resize_max values (default: --size)"
     )
     parser.add_argument("--tolerance", type=float, default=3.0, help="px at the pair's size")
+    parser.add_argument("--bf16", action="store_true", help="run under bf16 autocast")
     args = parser.parse_args()
 
     import torch
@@ -56,13 +58,15 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     pairs = [factory(rng) for _ in range(args.pairs)]
     trained = load_config(args.config).data.crop
-    for resize, mutual in [(r, m) for r in args.resize or [config.data.crop] for m in (False, True)]:
+    settings = [(r, m) for r in args.resize or [config.data.crop] for m in (False, True)]
+    for resize, mutual in settings:
         matcher = create_matcher(
             "eloftr-tiny",
             weights=str(args.weights),
             resize_max=resize,
             match_threshold=0.01,  # the lowest threshold listed below
             mutual=mutual,
+            bf16=args.bf16,
             model={"npe": (trained, trained, resize, resize)},
         )
         found = [matcher.match(p.image0, p.image1) for p, _ in pairs]
@@ -78,9 +82,11 @@ def main() -> None:
                     if known.any():
                         error = np.linalg.norm(truth[known] - kept.kpts1[known], axis=1)
                         precisions.append(np.mean(error < args.tolerance))
+            precision = np.mean(precisions) if precisions else 0.0
             print(
-                f"resize {resize} mutual {mutual!s:5s} threshold {threshold:.2f}: {np.mean(counts):7.1f} "
-                f"matches/pair, precision@{args.tolerance:g}px {np.mean(precisions) if precisions else 0:.3f}"
+                f"resize {resize} mutual {mutual!s:5s} threshold {threshold:.2f}: "
+                f"{np.mean(counts):7.1f} matches/pair, "
+                f"precision@{args.tolerance:g}px {precision:.3f}"
             )
 
 
