@@ -24,9 +24,11 @@ from matchers.imageio import LoadedImage
 from matchers.types import Matches
 
 # A fit is trusted only with clearly more inliers than the same fit finds on the matches
-# paired at random. At 2x, bench/reliability_calibration.py flags 76 of 79 wrong and 5 of
-# 149 right homographies of fresh synthetic pairs (ELoFTR-tiny and SIFT, with and without
-# cross-modal stimulus).
+# paired at random. The factor was chosen on fresh synthetic pairs: at 2x
+# bench/reliability_calibration.py flags 76 of 79 wrong and 5 of 149 right homographies
+# (ELoFTR-tiny and SIFT, with and without cross-modal stimulus). On the evaluation sets
+# afterwards (eval's pairs.csv, right = within 10 px) it flags 40 of 52 wrong and 0 of 29
+# right ELoFTR-tiny fits, 184 of 188 wrong and 3 of 23 right SIFT, ORB and AKAZE fits.
 RELIABLE_FACTOR = 2.0
 # A planar fit stretching image 0 more unevenly than this (at its centre) is flagged; true
 # transforms of the development data stay below 1.6 (SRIF 1.0, Oxford graf 1.6).
