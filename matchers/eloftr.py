@@ -58,7 +58,7 @@ DEFAULT_CONF: dict[str, Any] = {
     "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default; >= 0.01)
     "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
-    "bf16": False,  # bfloat16 autocast on CPU (~2x faster, measurably less accurate: README)
+    "bf16": False,  # bfloat16 autocast (1.5x faster with native CPU bf16, less precise: README)
     "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
