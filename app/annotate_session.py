@@ -27,6 +27,7 @@ from matchers.geometry import EstimatorOptions
 from matchers.imageio import load_image
 
 from .annotate_views import Marker, Viewport, nearest_marker, render_view
+from .pipeline import chance_warning
 
 QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
 SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes
@@ -184,18 +185,19 @@ class AnnotateSession:
         _, points0, _ = self.points(store)
         matches = matcher.match(*self.rgb)
         model = "homography" if self.qa_model == "homography" else "affine"
-        geometry = EstimatorOptions(model=model).fit(
-            matches.kpts0, matches.kpts1, matches.confidence
-        )
+        options = EstimatorOptions(model=model)
+        geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
         if not geometry.success:
             self.suggestions = []
             return f"No suggestions: {geometry.reason}."
         rows = spread_suggestions(matches, geometry.inliers, SUGGESTIONS, points0)
         self.suggestions = [tuple(row) for row in rows]
-        return (
+        message = (
             f"{len(rows)} suggestions from {len(matches)} matches "
             f"({geometry.num_inliers} {model} inliers): accept or reject S1."
         )
+        warning = chance_warning(geometry, options.chance_inliers(matches.kpts0, matches.kpts1))
+        return f"{message} ⚠ {warning}" if warning else message
 
     def accept_suggestion(self, store: LandmarkStore, annotator: str) -> str:
         if not self.suggestions:

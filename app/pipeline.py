@@ -158,18 +158,25 @@ def _fitted(
     )
 
 
+def chance_warning(geometry: Geometry, chance_inliers: int) -> str | None:
+    """The warning for a fit with too few inliers for chance to be ruled out, or None."""
+    if geometry.num_inliers >= RELIABLE_FACTOR * chance_inliers:
+        return None
+    return (
+        f"{geometry.num_inliers} inliers, not clearly more than the {chance_inliers} the same "
+        "fit finds on these matches paired at random: treat this transform as unreliable."
+    )
+
+
 def reliability_warning(outcome: PairOutcome) -> str | None:
     """Why a successful fit should not be trusted, or None: too few inliers for chance
     to be ruled out, or a planar warp that squashes image 0 as wrong fits do."""
     geometry = outcome.geometry
     if not geometry.success:
         return None
-    chance = outcome.chance_inliers
-    if geometry.num_inliers < RELIABLE_FACTOR * chance:
-        return (
-            f"{geometry.num_inliers} inliers, not clearly more than the {chance} the same fit "
-            "finds on these matches paired at random: treat this transform as unreliable."
-        )
+    warning = chance_warning(geometry, outcome.chance_inliers)
+    if warning:
+        return warning
     if geometry.model in PLANAR_MODELS:
         ratio = stretch(geometry.matrix, (outcome.image0.width / 2, outcome.image0.height / 2))
         if ratio > MAX_STRETCH:

@@ -13,6 +13,8 @@ from annotate.store import LandmarkStore, StoreError
 from app.annotate_session import AnnotateSession
 from app.annotate_tab import annotator_name
 from app.annotate_views import Viewport
+from matchers import Matches, create_matcher
+from matchers.base import Matcher
 
 
 @pytest.fixture
@@ -77,3 +79,21 @@ def test_the_login_name_wins_and_a_name_is_required():
     assert annotator_name("  Dr. Who ", SimpleNamespace(username=None)) == "Dr. Who"
     with pytest.raises(gr.Error, match="Enter your name"):
         annotator_name("", SimpleNamespace(username=None))
+
+
+class ScrambledSift(Matcher):
+    """SIFT's matches with image 1's points shuffled: what a matcher lost across modalities
+    returns."""
+
+    def _match(self, image0, image1):
+        found = create_matcher("sift").match(image0, image1)
+        order = np.random.default_rng(0).permutation(len(found))
+        return Matches(found.kpts0, found.kpts1[order], found.confidence)
+
+
+def test_suggestions_warn_when_chance_explains_the_fit(opened):
+    session, store, _ = opened
+    message = session.suggest(store, create_matcher("sift"))
+    assert message.endswith("accept or reject S1.") and session.suggestions
+    scrambled = session.suggest(store, ScrambledSift())
+    assert "paired at random: treat this transform as unreliable" in scrambled
