@@ -1,7 +1,7 @@
 """How well "inliers vs chance" tells right planar fits from wrong ones, on fresh pairs.
 
 Draws homography pairs from the training data engine (a seed the training never uses, the
-config's stimulus), matches them, fits a homography with the app's default estimator and
+config's stimulus), matches them, fits a homography (RANSAC, 3 px, the default settings) and
 calls the fit right when it maps image 0's pixels within --tolerance px of the ground truth
 on average. For each factor it prints how many right and wrong fits a warning at
 "inliers < factor x chance inliers" (``EstimatorOptions.chance_inliers``) would flag. This
