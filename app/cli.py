@@ -61,6 +61,12 @@ def _add_matcher_options(parser: argparse.ArgumentParser, multiple: bool) -> Non
         metavar="KEY=VALUE",
         help="any other matcher option, e.g. --set ratio=0.9 (see `list`)",
     )
+    parser.add_argument(
+        "--rotation-search",
+        action="store_true",
+        help="also match image 0 turned by 90, 180 and 270 degrees and keep the turn whose "
+        "fit has the most inliers (unknown orientation; 4x the matching time)",
+    )
 
 
 def _matcher_overrides(args) -> dict:
@@ -304,7 +310,8 @@ def run_match(args) -> int:
             _estimator(args, args.model),
             args.intrinsics0,
             args.intrinsics1,
-            progress,
+            progress=progress,
+            rotation_search=args.rotation_search,
         )
     print(summary_line(outcome))
     warning = reliability_warning(outcome)
@@ -372,7 +379,14 @@ def run_eval(args) -> int:
                 leave=False,
                 file=sys.stderr,
             ) as bar:
-                results += evaluate(matcher, name, dataset, options, on_pair=lambda _: bar.update())
+                results += evaluate(
+                    matcher,
+                    name,
+                    dataset,
+                    options,
+                    on_pair=lambda _: bar.update(),
+                    rotation_search=args.rotation_search,
+                )
     summaries = summarize(results)
     print(format_table(summaries))
     write_reports(results, summaries, args.out)

@@ -21,6 +21,7 @@ from matchers.geometry import (
     stretch,
 )
 from matchers.imageio import LoadedImage
+from matchers.rotation import TurnChoice, search_rotation
 from matchers.types import Matches
 
 # A fit is trusted only with clearly more inliers than the same fit finds on the matches
@@ -50,6 +51,7 @@ class PairOutcome:
     K0: np.ndarray | None = None
     K1: np.ndarray | None = None
     nonrigid: bool = False  # warp with a B-spline deformation on top of an affine fit
+    turn: TurnChoice | None = None  # the rotation search's choice, when one ran
 
     @cached_property
     def registration(self) -> NonRigid | None:
@@ -113,14 +115,22 @@ def match_pair(
     K1: np.ndarray | None = None,
     nonrigid: bool = False,
     progress: Progress | None = None,
+    rotation_search: bool = False,
 ) -> PairOutcome:
     """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E;
-    ``nonrigid``: warp with a B-spline deformation on top of an affine fit);
+    ``nonrigid``: warp with a B-spline deformation on top of an affine fit;
+    ``rotation_search``: match image 0 at four quarter turns, keep the best);
     ``progress(fraction, stage)`` hears from matchers that report their stages."""
     start = time.perf_counter()
-    matches = matcher.match(image0.rgb, image1.rgb, progress)
+    turn = None
+    if rotation_search:
+        matches, turn = search_rotation(matcher, image0.rgb, image1.rgb, options, K0, K1, progress)
+    else:
+        matches = matcher.match(image0.rgb, image1.rgb, progress)
     match_seconds = time.perf_counter() - start
-    return _fitted(image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid)
+    return _fitted(
+        image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid, turn
+    )
 
 
 def reestimate(outcome: PairOutcome, options: EstimatorOptions, nonrigid: bool = False):
@@ -135,11 +145,12 @@ def reestimate(outcome: PairOutcome, options: EstimatorOptions, nonrigid: bool =
         outcome.K0,
         outcome.K1,
         nonrigid,
+        outcome.turn,
     )
 
 
 def _fitted(
-    image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid
+    image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid, turn
 ) -> PairOutcome:
     start = time.perf_counter()
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence, K0, K1)
@@ -155,6 +166,7 @@ def _fitted(
         K0,
         K1,
         nonrigid,
+        turn,
     )
 
 
@@ -194,11 +206,18 @@ def summary_line(outcome: PairOutcome) -> str:
         if geometry.success
         else f"no {geometry.model}: {geometry.reason}"
     )
+    turn = f"; {turn_note(outcome.turn)}" if outcome.turn else ""
     return (
         f"{len(outcome.matches)} matches ({outcome.matcher}, "
         f"{outcome.match_seconds:.2f} s per pair), "
-        f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms)"
+        f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms){turn}"
     )
+
+
+def turn_note(turn: TurnChoice) -> str:
+    """The rotation search's choice in words."""
+    counts = " / ".join(map(str, turn.inliers))
+    return f"image 0 turned {turn.degrees}° matched best (inliers at 0/90/180/270°: {counts})"
 
 
 def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height: int = 720):

@@ -106,6 +106,7 @@ def build_demo(
         alpha,
         tile,
         nonrigid=False,
+        rotation_search=False,
         progress=gr.Progress(),
     ):
         progress(0.05, desc="Loading images")
@@ -129,6 +130,7 @@ def build_demo(
             EstimatorOptions(model, method, float(threshold)),
             nonrigid=bool(nonrigid),
             progress=lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage),
+            rotation_search=bool(rotation_search),
         )
         progress(0.85, desc="Rendering")
         return render(outcome, inliers_only, fusion_mode, alpha, tile)
@@ -249,6 +251,12 @@ def build_demo(
                         )
                         max_matches = gr.Number(
                             2000, precision=0, minimum=0, label="Maximum matches (0 = all)"
+                        )
+                        rotation_search = gr.Checkbox(
+                            False,
+                            label="Unknown orientation: also try image 0 turned by 90°, 180° "
+                            "and 270° (4x the time)",
+                            elem_id="rotation_search",
                         )
                     with gr.Accordion("Geometry", open=True):
                         model = gr.Radio(
@@ -375,6 +383,7 @@ def build_demo(
                 threshold,
                 *view_inputs,
                 nonrigid,
+                rotation_search,
             ],
             outputs,
             api_name="match",

@@ -83,6 +83,8 @@ def info_markdown(outcome: PairOutcome) -> str:
         f"image 0: {image0.name} ({image0.width}×{image0.height}, {image0.original.dtype}) · "
         f"image 1: {image1.name} ({image1.width}×{image1.height}, {image1.original.dtype})",
     ]
+    if outcome.turn:
+        lines.append(f"Rotation search: {pipeline.turn_note(outcome.turn)}")
     if geometry.success:
         lines.append(
             f"**{geometry.num_inliers} inliers** of the {geometry.model} fit "

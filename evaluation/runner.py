@@ -29,6 +29,7 @@ from matchers.metrics import (
     success_rates,
     transfer_errors,
 )
+from matchers.rotation import search_rotation
 
 from .datasets import Dataset, EvalPair
 
@@ -44,6 +45,7 @@ class PairResult:
     error: float  # pixels; inf when the fit failed
     reason: str  # why the fit failed, empty otherwise
     seconds: float  # matching time
+    turns: int | None = None  # quarter turns of image 0 the rotation search chose (None: off)
     rtre: dict[str, float] | None = None  # landmark datasets with a diagonal only
     rtre_nonrigid: dict[str, float] | None = None  # the same after B-spline registration
 
@@ -75,13 +77,20 @@ def evaluate_pair(
     dataset: Dataset,
     pair: EvalPair,
     options: EstimatorOptions | None = None,
+    rotation_search: bool = False,
 ) -> PairResult:
     """Match one pair and score it; ``options`` default to the paper's fit of the
-    dataset's model."""
+    dataset's model; ``rotation_search`` matches image 0 at four quarter turns and keeps
+    the turn with the most inliers."""
     options = options or EstimatorOptions(model=dataset.model)
     image0, image1 = load_pair_images(pair)
     start = time.perf_counter()
-    matches = matcher.match(image0, image1)
+    turns = None
+    if rotation_search:
+        matches, turn = search_rotation(matcher, image0, image1, options)
+        turns = turn.turns
+    else:
+        matches = matcher.match(image0, image1)
     seconds = time.perf_counter() - start
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
     rtre = rtre_nonrigid = None
@@ -109,6 +118,7 @@ def evaluate_pair(
         error if np.isfinite(error) else float("inf"),
         geometry.reason,
         seconds,
+        turns,
         rtre,
         rtre_nonrigid,
     )
@@ -137,11 +147,13 @@ def evaluate(
     dataset: Dataset,
     options: EstimatorOptions | None = None,
     on_pair: Callable[[PairResult], None] | None = None,
+    rotation_search: bool = False,
 ) -> list[PairResult]:
-    """Evaluate one matcher on every pair of a dataset (``options`` as in evaluate_pair)."""
+    """Evaluate one matcher on every pair of a dataset (``options`` and
+    ``rotation_search`` as in evaluate_pair)."""
     results = []
     for pair in dataset.pairs:
-        result = evaluate_pair(matcher, matcher_name, dataset, pair, options)
+        result = evaluate_pair(matcher, matcher_name, dataset, pair, options, rotation_search)
         results.append(result)
         if on_pair:
             on_pair(result)

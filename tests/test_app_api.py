@@ -33,6 +33,24 @@ def match(client, path0, path1, **settings):
     )
 
 
+def test_rotation_search_finds_a_turned_image(app_url, tmp_path):
+    path0, path1, _ = write_pair(tmp_path)
+    turned = tmp_path / "turned.png"
+    Image.fromarray(np.rot90(np.array(Image.open(path1)), 1)).save(turned)
+    client = Client(app_url, verbose=False)
+    info, *_, transform, _ = match(
+        client,
+        path0,
+        turned,
+        matcher="eloftr-tiny",
+        resize=640,
+        nonrigid=False,
+        rotation_search=True,
+    )
+    assert transform["rotation_search"]["degrees"] == 90 and not transform["warning"]
+    assert "image 0 turned 90° matched best" in info
+
+
 def test_match_reestimate_and_export(app_url, tmp_path):
     path0, path1, _ = write_pair(tmp_path)
     client = Client(app_url, verbose=False)

@@ -6,8 +6,10 @@ import re
 import time
 import zipfile
 
+import numpy as np
 import pytest
 from helpers import SCREENSHOTS, offline_page, write_pair
+from PIL import Image
 
 from matchers.registry import DEFAULT_MATCHER
 
@@ -101,3 +103,17 @@ def test_example_gallery_and_a_bad_upload(page, tmp_path):
     page.locator("#file0 input[type=file]").set_input_files(str(bad))
     page.get_by_text("not a recognised image").first.wait_for(timeout=30_000)
     page.screenshot(path=str(SCREENSHOTS / "bad_upload.png"), full_page=True)
+
+
+def test_unknown_orientation_finds_a_turned_image(page, tmp_path):
+    path0, path1, _ = write_pair(tmp_path, 640, 480)
+    turned = tmp_path / "turned.png"
+    Image.fromarray(np.rot90(np.array(Image.open(path1)), 3)).save(turned)
+    page.locator("#file0 input[type=file]").set_input_files(str(path0))
+    page.locator("#file1 input[type=file]").set_input_files(str(turned))
+    page.locator("#preview1 img").first.wait_for()
+    page.locator("#rotation_search input").check()
+    page.locator("#match").click()
+    wait_for_info(page, r"image 0 turned 270° matched best")
+    page.locator("#warped img").first.wait_for()
+    page.screenshot(path=str(SCREENSHOTS / "rotation_search.png"), full_page=True)

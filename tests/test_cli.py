@@ -13,6 +13,7 @@ from PIL import Image
 from app.cli import main
 from matchers import REGISTRY
 from matchers.geometry import warp_image
+from matchers.rotation import turn_image
 
 A_0to1 = np.array([[0.9, -0.2, 40.0], [0.2, 0.9, 10.0]])
 
@@ -149,6 +150,21 @@ def test_eval_prints_table_and_writes_reports(tmp_path, capsys):
     assert len(pairs) == 6
     assert all(int(r["num_inliers"]) > 2 * int(r["chance_inliers"]) > 0 for r in pairs)
     assert (out / "success_rate.png").stat().st_size > 5000
+
+
+def test_eval_with_rotation_search_registers_a_target_turned_by_90_degrees(tmp_path):
+    folder, out = tmp_path / "Turned", tmp_path / "report"
+    folder.mkdir()
+    image0 = textured_image(240, 320, seed=3)
+    Image.fromarray(image0).save(folder / "pair1_1.png")
+    Image.fromarray(turn_image(warp_image(image0, A_0to1, (320, 240)), 1)).save(
+        folder / "pair1_2.png"
+    )
+    turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 319.0], [0.0, 0.0, 1.0]])
+    np.savetxt(folder / "gt_1.txt", (turn @ np.vstack([A_0to1, [0, 0, 1]]))[:2])
+    assert main(["eval", str(folder), "--rotation-search", "--out", str(out)]) == 0
+    (row,) = csv.DictReader(open(out / "pairs.csv"))
+    assert row["rotation_deg"] == "90" and float(row["error_px"]) < 5.0
 
 
 def test_eval_on_a_folder_without_datasets(tmp_path, capsys):
