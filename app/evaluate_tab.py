@@ -15,7 +15,7 @@ from evaluation.runner import evaluate, summarize
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
-from .ui_common import matcher_label, user_errors
+from .ui_common import matcher_label, rotation_search_checkbox, user_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -46,7 +46,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             return gr.Dropdown(choices=store.projects())
 
     @user_errors
-    def on_evaluate(name, matchers, model, progress=gr.Progress()):
+    def on_evaluate(name, matchers, model, rotation_search=False, progress=gr.Progress()):
         if not name:
             raise gr.Error("Pick a project.")
         if not matchers:
@@ -62,14 +62,17 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
 
         for matcher_name in matchers:
             matcher = cache.get(matcher_name)
-            results += evaluate(matcher, matcher_name, dataset, on_pair=done)
+            results += evaluate(
+                matcher, matcher_name, dataset, on_pair=done, rotation_search=bool(rotation_search)
+            )
         summaries = summarize(results)
         folder = Path(tempfile.mkdtemp(dir=scratch))
         write_reports(results, summaries, folder)
         headers, rows = summary_rows(summaries)
         note = (
             f"{len(dataset.pairs)} pairs of **{name}** scored with the {model} model "
-            f"({dataset.protocol} protocol)."
+            f"({dataset.protocol} protocol)"
+            + (", image 0 searched at four quarter turns." if rotation_search else ".")
         )
         return (
             pd.DataFrame(rows, columns=headers),
@@ -98,6 +101,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             label="Matchers",
             elem_id="eval_matchers",
         )
+        rotation_search = rotation_search_checkbox("eval_rotation_search")
         run = gr.Button("Evaluate", variant="primary", elem_id="evaluate")
         note = gr.Markdown(elem_id="eval_note")
         table = gr.Dataframe(interactive=False, elem_id="eval_table")
@@ -109,7 +113,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
         tab.select(on_projects, None, project_name, api_visibility="private")
         run.click(
             on_evaluate,
-            [project_name, matchers, model],
+            [project_name, matchers, model, rotation_search],
             [table, plot, files, note],
             api_name="evaluate_project",
         )

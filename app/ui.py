@@ -26,7 +26,14 @@ from .export import transform_json
 from .pipeline import PairOutcome, match_pair, reestimate
 from .scene_inputs import intrinsics_for
 from .tracks_tab import add_tracks_tab
-from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
+from .ui_common import (
+    close_resource,
+    fov_slider,
+    matcher_label,
+    rotation_search_checkbox,
+    user_errors,
+    viewer_link,
+)
 from .view3d import SceneViewer
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
@@ -252,12 +259,7 @@ def build_demo(
                         max_matches = gr.Number(
                             2000, precision=0, minimum=0, label="Maximum matches (0 = all)"
                         )
-                        rotation_search = gr.Checkbox(
-                            False,
-                            label="Unknown orientation: also try image 0 turned by 90°, 180° "
-                            "and 270° (4x the time)",
-                            elem_id="rotation_search",
-                        )
+                        rotation_search = rotation_search_checkbox("rotation_search")
                     with gr.Accordion("Geometry", open=True):
                         model = gr.Radio(
                             list(APP_MODELS),

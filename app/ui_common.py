@@ -48,6 +48,15 @@ def fov_slider(label: str) -> gr.Slider:
     return gr.Slider(20, 120, value=DEFAULT_FOV_DEG, step=1, label=label)
 
 
+def rotation_search_checkbox(elem_id: str) -> gr.Checkbox:
+    """The *unknown orientation* option (``matchers.rotation``), off by default."""
+    return gr.Checkbox(
+        False,
+        label="Unknown orientation: also try image 0 turned by 90°, 180° and 270° (4x the time)",
+        elem_id=elem_id,
+    )
+
+
 def viewer_link(host: str, port: int, detail: str) -> str:
     """Markdown link to a viewer this app started, saying which machine serves it."""
     where = "this machine" if host in ("127.0.0.1", "localhost") else f"the app's host ({host})"

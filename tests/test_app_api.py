@@ -161,3 +161,11 @@ def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
     assert Path(plot).stat().st_size > 1000
     summary = next(Path(f) for f in files if Path(f).name == "summary.csv")
     assert summary.read_text().count("project/birl") == 2
+
+    *_, files, note = client.predict(
+        "birl", ["eloftr-tiny"], "affine", True, api_name="/evaluate_project"
+    )
+    assert "four quarter turns" in note
+    pairs = next(Path(f) for f in files if Path(f).name == "pairs.csv")
+    turns = [row["rotation_deg"] for row in csv.DictReader(pairs.open())]
+    assert len(turns) == 2 and set(turns) <= {"0", "90", "180", "270"}
