@@ -18,6 +18,7 @@ from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, LoadedImage, load_image
 from matchers.reconstruction import two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+from matchers.rotation import TURNS
 
 from . import views
 from .annotate_tab import add_annotate_tab
@@ -119,7 +120,7 @@ def build_demo(
         progress(0.05, desc="Loading images")
         image0, image1 = load(path0, "0"), load(path1, "1")
         info = REGISTRY[matcher]
-        slow = views.slow_warning(info)
+        slow = views.slow_warning(info, len(TURNS) if rotation_search else 1)
         if slow:
             gr.Warning(slow)
         progress(0.15, desc=f"Matching with {info.display_name}")

@@ -54,13 +54,15 @@ def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
     return render.with_legend(overlay, render.legend_colorbar(overlay.shape[1], "certainty"))
 
 
-def slow_warning(info) -> str | None:
-    """The warning shown before a run of a matcher that is slow on a CPU, else None."""
+def slow_warning(info, matchings: int = 1) -> str | None:
+    """The warning shown before a run of a matcher that is slow on a CPU, else None;
+    ``matchings``: how many times the run matches the pair (4 with the rotation search)."""
     if not info.cpu_seconds:
         return None
+    times = f", {matchings} times here" if matchings > 1 else ""
     return (
         f"{info.display_name} takes about {info.cpu_seconds:.0f} s per pair on a CPU "
-        "(measured with 2 threads); progress is shown while it runs."
+        f"(measured with 2 threads){times}; progress is shown while it runs."
     )
 
 

@@ -410,6 +410,7 @@ def test_slow_matchers_are_announced():
     roma, sift = REGISTRY["matchanything-roma"], REGISTRY["sift"]
     assert roma.kind == "dense" and roma.cpu_seconds > 10
     assert "s per pair on a CPU" in views.slow_warning(roma)
+    assert "4 times here" in views.slow_warning(roma, 4)
     assert views.slow_warning(sift) is None and views.matcher_note(sift) == sift.description
 
 
