@@ -25,9 +25,10 @@ from annotate.store import LandmarkStore, StoreError
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions
 from matchers.imageio import load_image
+from matchers.rotation import search_rotation
 
 from .annotate_views import Marker, Viewport, nearest_marker, render_view
-from .pipeline import chance_warning
+from .pipeline import chance_warning, turn_note
 
 QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
 SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes
@@ -181,11 +182,17 @@ class AnnotateSession:
 
     # Suggestions -------------------------------------------------------------------
 
-    def suggest(self, store: LandmarkStore, matcher: Matcher) -> str:
+    def suggest(self, store: LandmarkStore, matcher: Matcher, rotation_search: bool = False) -> str:
+        """Well-spread inlier matches to accept or reject (``rotation_search``: image 0
+        matched at four quarter turns, the best kept)."""
         _, points0, _ = self.points(store)
-        matches = matcher.match(*self.rgb)
         model = "homography" if self.qa_model == "homography" else "affine"
         options = EstimatorOptions(model=model)
+        turn = None
+        if rotation_search:
+            matches, turn = search_rotation(matcher, *self.rgb, options)
+        else:
+            matches = matcher.match(*self.rgb)
         geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
         if not geometry.success:
             self.suggestions = []
@@ -194,7 +201,9 @@ class AnnotateSession:
         self.suggestions = [tuple(row) for row in rows]
         message = (
             f"{len(rows)} suggestions from {len(matches)} matches "
-            f"({geometry.num_inliers} {model} inliers): accept or reject S1."
+            f"({geometry.num_inliers} {model} inliers"
+            + (f"; {turn_note(turn)}" if turn else "")
+            + "): accept or reject S1."
         )
         warning = chance_warning(geometry, options.chance_inliers(matches.kpts0, matches.kpts1))
         return f"{message} ⚠ {warning}" if warning else message

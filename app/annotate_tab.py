@@ -18,7 +18,7 @@ from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
 from .annotate_session import QA_COLUMNS, AnnotateSession
-from .ui_common import matcher_label, user_errors
+from .ui_common import matcher_label, rotation_search_checkbox, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -140,9 +140,11 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
 
         return run
 
-    def on_suggest(session, matcher_name, progress=gr.Progress()):
+    def on_suggest(session, matcher_name, rotation_search, progress=gr.Progress()):
         progress(0.1, desc=f"Matching with {REGISTRY[matcher_name].display_name}")
-        return edit(lambda s, store: s.suggest(store, cache.get(matcher_name)))(session)
+        return edit(
+            lambda s, store: s.suggest(store, cache.get(matcher_name), bool(rotation_search))
+        )(session)
 
     def on_row(session, evt: gr.SelectData):
         return edit(lambda s, store: s.select_row(store, evt.index[0]))(session)
@@ -244,6 +246,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     value=DEFAULT_MATCHER,
                     label="Matcher for suggestions",
                 )
+                suggest_rotation_search = rotation_search_checkbox("suggest_rotation_search")
                 suggest = gr.Button("Suggest from matcher", elem_id="suggest")
                 with gr.Row():
                     accept_suggestion = gr.Button("Accept S1", elem_id="accept_suggestion")
@@ -302,7 +305,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         reject_suggestion.click(
             edit(lambda s, store: s.reject_suggestion()), session, outputs, **private
         )
-        suggest.click(on_suggest, [session, matcher], outputs, **private)
+        suggest.click(on_suggest, [session, matcher, suggest_rotation_search], outputs, **private)
         table.select(on_row, session, outputs, **private)
         compare.click(on_compare, [session, first, second], comparison, **private)
         export.click(on_export, [session, export_format], exported, **private)

@@ -7,6 +7,7 @@ import gradio as gr
 import numpy as np
 import pytest
 from helpers import write_pair
+from PIL import Image
 
 from annotate import project
 from annotate.store import LandmarkStore, StoreError
@@ -97,3 +98,15 @@ def test_suggestions_warn_when_chance_explains_the_fit(opened):
     assert message.endswith("accept or reject S1.") and session.suggestions
     scrambled = session.suggest(store, ScrambledSift())
     assert "paired at random: treat this transform as unreliable" in scrambled
+
+
+def test_suggestions_with_rotation_search_say_which_turn_won(tmp_path):
+    path0, path1, _ = write_pair(tmp_path, 640, 480)
+    turned = tmp_path / "turned.png"
+    Image.fromarray(np.rot90(np.array(Image.open(path1)))).save(turned)
+    with LandmarkStore(tmp_path / "gt.sqlite") as store:
+        images = [project.import_image(store, path) for path in (path0, turned)]
+        session = AnnotateSession()
+        session.open_pair(store, store.add_pair("p", "turned", *images))
+        message = session.suggest(store, create_matcher("eloftr-tiny"), rotation_search=True)
+    assert "image 0 turned 90° matched best" in message and session.suggestions
