@@ -25,7 +25,7 @@ from annotate.store import LandmarkStore, StoreError
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions
 from matchers.imageio import load_image
-from matchers.rotation import search_rotation
+from matchers.rotation import match_maybe_turned
 
 from .annotate_views import Marker, Viewport, nearest_marker, render_view
 from .pipeline import chance_warning, turn_note
@@ -188,11 +188,7 @@ class AnnotateSession:
         _, points0, _ = self.points(store)
         model = "homography" if self.qa_model == "homography" else "affine"
         options = EstimatorOptions(model=model)
-        turn = None
-        if rotation_search:
-            matches, turn = search_rotation(matcher, *self.rgb, options)
-        else:
-            matches = matcher.match(*self.rgb)
+        matches, turn = match_maybe_turned(matcher, *self.rgb, options, rotation_search)
         geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
         if not geometry.success:
             self.suggestions = []

@@ -21,7 +21,7 @@ from matchers.geometry import (
     stretch,
 )
 from matchers.imageio import LoadedImage
-from matchers.rotation import TurnChoice, search_rotation
+from matchers.rotation import TurnChoice, match_maybe_turned
 from matchers.types import Matches
 
 # A fit is trusted only with clearly more inliers than the same fit finds on the matches
@@ -122,11 +122,9 @@ def match_pair(
     ``rotation_search``: match image 0 at four quarter turns, keep the best);
     ``progress(fraction, stage)`` hears from matchers that report their stages."""
     start = time.perf_counter()
-    turn = None
-    if rotation_search:
-        matches, turn = search_rotation(matcher, image0.rgb, image1.rgb, options, K0, K1, progress)
-    else:
-        matches = matcher.match(image0.rgb, image1.rgb, progress)
+    matches, turn = match_maybe_turned(
+        matcher, image0.rgb, image1.rgb, options, rotation_search, K0, K1, progress
+    )
     match_seconds = time.perf_counter() - start
     return _fitted(
         image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid, turn

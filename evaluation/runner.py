@@ -29,7 +29,7 @@ from matchers.metrics import (
     success_rates,
     transfer_errors,
 )
-from matchers.rotation import search_rotation
+from matchers.rotation import match_maybe_turned
 
 from .datasets import Dataset, EvalPair
 
@@ -85,12 +85,7 @@ def evaluate_pair(
     options = options or EstimatorOptions(model=dataset.model)
     image0, image1 = load_pair_images(pair)
     start = time.perf_counter()
-    turns = None
-    if rotation_search:
-        matches, turn = search_rotation(matcher, image0, image1, options)
-        turns = turn.turns
-    else:
-        matches = matcher.match(image0, image1)
+    matches, turn = match_maybe_turned(matcher, image0, image1, options, rotation_search)
     seconds = time.perf_counter() - start
     geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
     rtre = rtre_nonrigid = None
@@ -118,7 +113,7 @@ def evaluate_pair(
         error if np.isfinite(error) else float("inf"),
         geometry.reason,
         seconds,
-        turns,
+        None if turn is None else turn.turns,
         rtre,
         rtre_nonrigid,
     )

@@ -97,3 +97,19 @@ def search_rotation(
         inliers.append(geometry.num_inliers)
     best = int(np.argmax(inliers))
     return found[best], TurnChoice(best, tuple(inliers))
+
+
+def match_maybe_turned(
+    matcher: Matcher,
+    image0: np.ndarray,
+    image1: np.ndarray,
+    options: EstimatorOptions,
+    rotation_search: bool,
+    K0: np.ndarray | None = None,
+    K1: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> tuple[Matches, TurnChoice | None]:
+    """``search_rotation`` when ``rotation_search``, else a plain match (no choice)."""
+    if rotation_search:
+        return search_rotation(matcher, image0, image1, options, K0, K1, progress)
+    return matcher.match(image0, image1, progress), None

@@ -10,7 +10,14 @@ from hypothesis import strategies as st
 
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions
-from matchers.rotation import TURNS, search_rotation, turn_image, unturn_matches, unturn_points
+from matchers.rotation import (
+    TURNS,
+    match_maybe_turned,
+    search_rotation,
+    turn_image,
+    unturn_matches,
+    unturn_points,
+)
 from matchers.types import Matches
 
 
@@ -73,3 +80,14 @@ def test_a_tie_keeps_the_upright_image():
     matches, choice = search_rotation(SameAnswer(), image, image, EstimatorOptions())
     assert len(set(choice.inliers)) == 1 and choice.inliers[0] == len(matches)
     assert choice.turns == 0
+
+
+def test_without_the_search_the_pair_is_matched_once_as_given():
+    image0 = textured_image(40, 60, seed=1)
+    image1 = turn_image(image0, 3)
+    options = EstimatorOptions(model="homography")
+    matches, choice = match_maybe_turned(UprightOnly(), image0, image1, options, False)
+    assert choice is None
+    np.testing.assert_array_equal(matches.kpts1, UprightOnly().match(image0, image1).kpts1)
+    _, choice = match_maybe_turned(UprightOnly(), image0, image1, options, True)
+    assert choice.turns == 3
