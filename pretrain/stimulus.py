@@ -14,12 +14,11 @@ substitutes, each a plain function (image, depth, rng) -> image:
   remap      a random non-monotonic intensity curve (contrast reversals across intensity
              ranges, as between MR and CT)
   speckle    radar-like: backscatter from surface roughness (smooth roads and water dark,
-             edges and corners bright) times multiplicative speckle (Gamma, 3-12 looks,
-             grain of 1-3 pixels), log-compressed and stretched as SAR products are shown
-  pseudocolour  low-resolution "uptake" (blurred by 1.5-10 px, remapped intensity) shown
-             through a colour map (jet, hot, rainbow, ...), as PET and SPECT slices are
-             published, on half the pairs only inside an organ-like region (a level set of
-             the heavily blurred image) on black; the matcher sees its non-monotonic luminance
+             edges and corners bright) times fully developed multiplicative speckle
+             (Gamma, 2-6 looks), log-compressed as SAR products are displayed
+  pseudocolour  low-resolution "uptake" (blurred, remapped intensity) shown through a
+             colour map (jet, hot, rainbow, ...), as PET and SPECT slices are published;
+             the matcher sees its non-monotonic luminance
 A network plugs in as any callable with the same signature, named "module:function" in
 the config (see ``resolve``).
 """
@@ -118,17 +117,11 @@ def speckle(image, depth, rng):
     roughness = cv2.GaussianBlur(np.sqrt(gx * gx + gy * gy), (0, 0), rng.uniform(0.7, 2.0))
     roughness /= np.percentile(roughness, 99) + 1e-6
     mix = rng.uniform(0.5, 0.9)
-    scatter = roughness ** rng.uniform(0.7, 1.5)
-    backscatter = mix * scatter + (1 - mix) * grey ** rng.uniform(1.0, 3.0)
-    # speckle grain spans 1-3 pixels (the sensor's resolution cell against the pixel grid)
-    looks, grain = int(rng.integers(3, 13)), int(rng.integers(1, 4))
-    height, width = grey.shape
-    cells = rng.gamma(looks, 1.0 / looks, (-(-height // grain), -(-width // grain)))
-    fading = cv2.resize(cells.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR)
-    intensity = (backscatter + 0.02) * fading
+    backscatter = mix * roughness + (1 - mix) * grey ** rng.uniform(1.0, 3.0) + 0.02
+    looks = int(rng.integers(2, 7))
+    intensity = backscatter * rng.gamma(looks, 1.0 / looks, grey.shape).astype(np.float32)
     gain = rng.uniform(5.0, 30.0)
-    shown = np.log1p(gain * intensity) / np.log1p(gain * np.percentile(intensity, 99.5))
-    return _rgb(np.clip(shown, 0, 1) ** rng.uniform(0.7, 1.5))
+    return _rgb(np.log1p(gain * intensity) / np.log1p(gain * np.percentile(intensity, 99.5)))
 
 
 COLOUR_MAPS = (
@@ -141,19 +134,13 @@ COLOUR_MAPS = (
 
 
 def pseudocolour(image, depth, rng):
-    grey = _luminance(image)
-    blur = float(np.exp(rng.uniform(np.log(1.5), np.log(10.0))))
-    uptake = cv2.GaussianBlur(grey, (0, 0), blur)
-    uptake = np.clip((uptake - rng.uniform(0.0, 0.4)) / rng.uniform(0.4, 1.0), 0, 1)
+    grey = cv2.GaussianBlur(_luminance(image), (0, 0), rng.uniform(1.0, 4.0))
+    uptake = np.clip((grey - rng.uniform(0.0, 0.4)) / rng.uniform(0.4, 1.0), 0, 1)
     if rng.random() < 0.5:
         uptake = 1 - uptake
     indices = (uptake * 255 + 0.5).astype(np.uint8)
     bgr = cv2.applyColorMap(indices, COLOUR_MAPS[int(rng.integers(len(COLOUR_MAPS)))])
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    if rng.random() < 0.5:  # uptake only inside an organ-like region, black around it
-        region = cv2.GaussianBlur(grey, (0, 0), 2 * blur)
-        rgb[region < np.quantile(region, rng.uniform(0.2, 0.6))] = 0
-    return rgb
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 GENERATORS: Mapping[str, Generator] = {

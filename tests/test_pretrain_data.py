@@ -7,7 +7,6 @@ import cv2
 import numpy as np
 import pytest
 
-from pretrain import stimulus
 from pretrain.depth import DepthSource, DepthWarpConfig, RGBDFrame, depth_flow
 from pretrain.homography import HomographyConfig, homography_pair, sample_homography
 from pretrain.mixture import MixtureSampler
@@ -197,7 +196,7 @@ def test_mixture_draws_sources_in_proportion_to_their_weights():
         MixtureSampler(sources, {"a": 0.0})
 
 
-def test_stimuli_are_pixel_aligned_and_pluggable(monkeypatch):
+def test_stimuli_are_pixel_aligned_and_pluggable():
     image = np.zeros((64, 64, 3), np.uint8)
     image[:, 32:] = 200  # a vertical step edge at x = 32
     depth = np.full((64, 64), 2.0, np.float32)
@@ -220,13 +219,6 @@ def test_stimuli_are_pixel_aligned_and_pluggable(monkeypatch):
     colour = GENERATORS["pseudocolour"](image, depth, rng).astype(np.float32)
     assert colour[:, :16].std(axis=(0, 1)).max() < 1 and colour[:, 48:].std(axis=(0, 1)).max() < 1
     assert np.abs(colour[:, :16].mean((0, 1)) - colour[:, 48:].mean((0, 1))).max() > 30
-    # functional imaging: on some draws uptake only inside a region, black on the dark side
-    # (under a colour map without black, black can only come from that region)
-    monkeypatch.setattr(stimulus, "COLOUR_MAPS", (cv2.COLORMAP_JET,))
-    draws = [GENERATORS["pseudocolour"](image, depth, np.random.default_rng(s)) for s in range(8)]
-    masked = [d for d in draws if not d[:, :16].any()]
-    assert 0 < len(masked) < len(draws)
-    assert all(d[:, 48:].any(-1).all() for d in masked)
     assert GENERATORS["depth"](image, None, rng) is None
     assert resolve("pretrain.stimulus:edges") is GENERATORS["edges"]
     with pytest.raises(ValueError):
