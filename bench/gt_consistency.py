@@ -74,12 +74,12 @@ class OrientationSearch:
     def best(self, grey0: np.ndarray) -> np.ndarray:
         """Coarse grid over ANGLES x SCALES, then a finer grid around the winner."""
         _, angle, scale = max((self.score(grey0, a, s)[0], a, s) for a in ANGLES for s in SCALES)
-        fine = [
-            (self.score(grey0, a, s), a, s)
+        fine = (
+            self.score(grey0, a, s)
             for a in angle + np.arange(-3.0, 3.01, 0.5)
             for s in scale * np.exp(np.linspace(-0.06, 0.06, 13))
-        ]
-        return max(fine, key=lambda item: item[0][0])[0][1]
+        )
+        return max(fine, key=lambda found: found[0])[1]
 
 
 def search_transform(image0: np.ndarray, image1: np.ndarray) -> np.ndarray:
