@@ -6,7 +6,8 @@ Per pair, image 0 is registered to image 1 by methods that share no code:
 (b) an exhaustive search over similarity transforms (rotation and scale on a grid, then a
 finer one; translation by FFT cross-correlation) of the polarity-blind gradient-orientation
 field (the doubled angle of the gradient, weighted by the square root of its magnitude),
-which is learned from nothing. Both are compared with the ground truth and with each other
+which is learned from nothing (the idea of FFT-based normalised-gradient-field alignment,
+"Cross-Sim-NGF", arXiv 2110.10156). Both are compared with the ground truth and with each other
 (mean corner distance, the evaluation's error). Where the search recovers the ground truth
 on the other categories, agrees with the matchers and not with the ground truth, the ground
 truth does not describe the images (SRIF Optical-SAR: see the README).
