@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation import formats
 from evaluation.datasets import Dataset, load_birl, load_wxbs
 from matchers.imageio import load_image
 
-from . import formats
 from .store import LandmarkStore, StoreError, file_sha256
 
 EXPORT_FORMATS = ("anhir", "bigwarp", "corrs", "json")

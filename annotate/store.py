@@ -23,8 +23,6 @@ from pathlib import Path
 
 SCHEMA_VERSION = 2
 DEFAULT_DATABASE = Path("annotations.sqlite")  # in the working folder; every entry point takes --db
-CONVENTION = "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel"
-
 # Migration k brings a database from version k - 1 to k; run in order, each in a transaction.
 MIGRATIONS = {
     1: """

@@ -14,10 +14,10 @@ import gradio as gr
 
 from annotate import project
 from annotate.assist import ASSIST_MODELS
+from annotate.session import QA_COLUMNS, AnnotateSession
 from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 
-from .annotate_session import QA_COLUMNS, AnnotateSession
 from .ui_common import matcher_label, rotation_search_checkbox, user_errors
 
 SAMPLE_DATA = Path(

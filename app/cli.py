@@ -287,8 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run_match(args) -> int:
-    from .export import write_exports
-    from .pipeline import match_pair, reliability_warning, summary_line
+    from matchers.export import write_exports
+    from matchers.pipeline import match_pair, reliability_warning, summary_line
 
     image0 = load_image(args.image0, max_pixels=args.max_pixels)
     image1 = load_image(args.image1, max_pixels=args.max_pixels)
@@ -451,12 +451,10 @@ def run_list(args) -> int:
 
 
 def run_view3d(args) -> int:
-    from matchers.reconstruction import two_view_scene
+    from matchers.reconstruction import intrinsics_for, two_view_scene
     from matchers.scene_export import write_glb, write_ply
-
-    from .scene_inputs import (
+    from pretrain.scene_inputs import (
         frames_in,
-        intrinsics_for,
         kitti_intrinsics,
         kitti_poses,
         sequence_scene,
@@ -498,7 +496,7 @@ def run_view3d(args) -> int:
             writer(scene, path)
             print(f"wrote {path}")
     if not args.no_serve:
-        from .view3d import SceneViewer
+        from .viewers import SceneViewer
 
         viewer = SceneViewer(scene, args.host, args.port)
         print(f"3D view at http://{args.host}:{args.port}  (Ctrl+C to stop)", flush=True)

@@ -3,17 +3,9 @@
 from __future__ import annotations
 
 import os
-import socket
 from pathlib import Path
 
 from matchers.imageio import DEFAULT_MAX_PIXELS
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A port nobody listens on right now."""
-    with socket.socket() as probe:
-        probe.bind((host, 0))
-        return probe.getsockname()[1]
 
 
 def parse_auth(text: str | None) -> tuple[str, str] | None:

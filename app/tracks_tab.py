@@ -11,13 +11,12 @@ import gradio as gr
 
 from matchers.reconstruction import intrinsics_from_fov
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
+from pretrain.scene_inputs import sequence_scene
 from pretrain.tracks import TrackConfig
 
-from .rerun_viewer import RerunWebViewer
-from .scene_inputs import sequence_scene
 from .tracks_job import TrackJob
 from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
-from .view3d import SceneViewer
+from .viewers import RerunWebViewer, SceneViewer
 
 
 class TracksSession:

@@ -14,18 +14,17 @@ from pathlib import Path
 import gradio as gr
 
 from annotate.store import DEFAULT_DATABASE
+from matchers import views
+from matchers.export import transform_json
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import DEFAULT_MAX_PIXELS, LoadedImage, load_image
-from matchers.reconstruction import two_view_scene
+from matchers.pipeline import PairOutcome, match_pair, reestimate
+from matchers.reconstruction import intrinsics_for, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.rotation import TURNS
 
-from . import views
 from .annotate_tab import add_annotate_tab
 from .evaluate_tab import add_evaluate_tab
-from .export import transform_json
-from .pipeline import PairOutcome, match_pair, reestimate
-from .scene_inputs import intrinsics_for
 from .tracks_tab import add_tracks_tab
 from .ui_common import (
     close_resource,
@@ -35,7 +34,7 @@ from .ui_common import (
     user_errors,
     viewer_link,
 )
-from .view3d import SceneViewer
+from .viewers import SceneViewer
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
 APP_MODELS = ("affine", "similarity", "homography", "fundamental")

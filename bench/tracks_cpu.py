@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from app.scene_inputs import kitti_intrinsics, kitti_poses
 from matchers.registry import DEFAULT_MATCHER, create_matcher
 from pretrain.accuracy import epipolar_errors
 from pretrain.refine import refine_tracks
+from pretrain.scene_inputs import kitti_intrinsics, kitti_poses
 from pretrain.tracks import (
     TrackConfig,
     link_tracks,

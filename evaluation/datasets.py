@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from annotate.formats import read_anhir
+from .formats import read_anhir, read_corrs
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 # Harvard protocol (paper supplement): random rotation, translation and scale of one side.
@@ -223,14 +223,14 @@ def load_wxbs(folder: Path) -> Dataset:
     pairs = []
     for corrs in _wxbs_scenes(folder):
         scene = corrs.parent
-        table = np.loadtxt(corrs).reshape(-1, 4)
+        points0, points1 = read_corrs(corrs)
         pairs.append(
             EvalPair(
                 name=str(scene.relative_to(folder)) if scene != folder else scene.name,
                 path0=_image(scene, "01"),
                 path1=_image(scene, "02"),
-                points0=table[:, :2],
-                points1=table[:, 2:],
+                points0=points0,
+                points1=points1,
             )
         )
     return Dataset(f"wxbs/{folder.name}", "epipolar", "fundamental", tuple(pairs))

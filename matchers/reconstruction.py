@@ -2,7 +2,7 @@
 
 Cameras follow OpenCV: x = K [R | t] X, camera z forward, X_cam = R X_world + t.
 A pose given camera-to-world (KITTI's poses.txt) is inverted in ``world_to_camera``.
-Pure numpy/OpenCV; the viser view lives in ``app/view3d.py``.
+Pure numpy/OpenCV; the viser view lives in ``app/viewers.py``.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from .geometry import EstimatorOptions, relative_pose
+from .imageio import LoadedImage
 from .types import Matches
 
 DEFAULT_FOV_DEG = 60.0  # assumed horizontal field of view when nothing better is known
@@ -248,3 +249,10 @@ def chained_poses(images, pair_matches: list[Matches], K: np.ndarray, threshold:
         R_prev, t_prev = poses[-1]
         poses.append((R_rel @ R_prev, R_rel @ t_prev + t_rel))
     return poses
+
+
+def intrinsics_for(image: LoadedImage, fov_deg: float | None) -> np.ndarray:
+    """An explicit FOV wins, then the EXIF 35 mm focal length, then the default FOV."""
+    if fov_deg is None and image.focal_35mm:
+        return intrinsics_from_focal_35mm(image.width, image.height, image.focal_35mm)
+    return intrinsics_from_fov(image.width, image.height, fov_deg or DEFAULT_FOV_DEG)

@@ -11,6 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# The coordinate convention, as every file we write states it.
+CONVENTION = (
+    "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel; "
+    "image 0 is the source (moving), image 1 the target (fixed)"
+)
+
 
 def _readonly(array, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
     """A private read-only float32 copy of ``array`` with shape (N, *shape_tail)."""

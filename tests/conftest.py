@@ -31,7 +31,8 @@ def app_database(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def app_url(app_database):
     """The app served in this process on a free local port, as ``matchanything serve`` does."""
-    from app.server import free_port, launch
+    from app.server import launch
+    from app.viewers import free_port
 
     demo = launch(port=free_port(), block=False, database=app_database)
     yield demo.local_url

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from helpers import write_pair
 
-from annotate import formats, project
+from annotate import project
 from annotate.evaluate import project_dataset
 from annotate.store import LandmarkStore, StoreError
+from evaluation import formats
 from evaluation.datasets import load_birl
 from evaluation.runner import evaluate
 from matchers.registry import create_matcher

@@ -10,10 +10,10 @@ from helpers import write_pair
 from PIL import Image
 
 from annotate import project
+from annotate.session import AnnotateSession
 from annotate.store import LandmarkStore, StoreError
-from app.annotate_session import AnnotateSession
+from annotate.viewport import Viewport
 from app.annotate_tab import annotator_name
-from app.annotate_views import Viewport
 from matchers import Matches, create_matcher
 from matchers.base import Matcher
 

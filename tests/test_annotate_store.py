@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from annotate import formats
 from annotate.store import MIGRATIONS, SCHEMA_VERSION, LandmarkStore, StoreError
+from evaluation import formats
 
 ROOT = Path(__file__).resolve().parents[1]
 

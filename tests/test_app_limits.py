@@ -5,7 +5,8 @@ from gradio_client import Client, handle_file
 from helpers import write_pair
 from PIL import Image
 
-from app.server import free_port, launch, parse_auth
+from app.server import launch, parse_auth
+from app.viewers import free_port
 
 
 def test_parse_auth():

@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 from helpers import write_pair
 
-from app import views
-from app.pipeline import match_pair
-from matchers import Matches, create_matcher, load_image
+from matchers import Matches, create_matcher, load_image, views
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions, stretch, warp_points
+from matchers.pipeline import match_pair
 
 
 def outcome_for(tmp_path, model="affine"):
@@ -97,7 +96,7 @@ def test_nonrigid_warp_follows_an_elastic_deformation():
     from helpers import textured_image
     from PIL import Image
 
-    from app.pipeline import reestimate
+    from matchers.pipeline import reestimate
 
     image0 = textured_image(360, 480, seed=8)
     ys, xs = np.mgrid[0:360, 0:480].astype(np.float32)

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from annotate.formats import read_anhir
+from evaluation.formats import read_anhir
 from matchers import create_matcher, load_image
 from matchers.geometry import EstimatorOptions
 from matchers.metrics import landmark_error

@@ -9,7 +9,6 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
-from matchers import eloftr
 from matchers.eloftr import (
     OFFICIAL_OFFSET,
     WEIGHTS,
@@ -20,6 +19,7 @@ from matchers.eloftr import (
     coarse_confidence,
     fine_windows,
 )
+from matchers.eloftr import matching as eloftr_matching
 from matchers.registry import REGISTRY
 from matchers.weights import WeightsError, convert_checkpoint, read_state_dict
 
@@ -102,12 +102,12 @@ def test_padding_with_masks_equals_the_reference(model, io):
 def test_thresholded_dual_softmax_equals_the_dense_matrix(monkeypatch, exact, spread):
     """Blocks of 7 rows; with one row ~1000 logits off, the one-pass sums would underflow
     and the exact log-sum-exp passes take over."""
-    monkeypatch.setattr(eloftr, "COARSE_BLOCK", 7 * 250)
+    monkeypatch.setattr(eloftr_matching, "COARSE_BLOCK", 7 * 250)
     torch.manual_seed(0)
     f0 = torch.randn(300, 16)
     f1 = f0[torch.randperm(300)[:250]] + 0.3 * torch.randn(250, 16)
     f0[7] *= -spread
-    above = eloftr._dual_softmax_above_lse if exact else eloftr.dual_softmax_above
+    above = eloftr_matching._dual_softmax_above_lse if exact else eloftr_matching.dual_softmax_above
     for threshold in (0.1, 0.01):
         i, j, value = above(f0, f1, 0.1, threshold)
         dense = coarse_confidence(f0.T[None, :, :, None], f1.T[None, :, :, None], 0.1)[0]

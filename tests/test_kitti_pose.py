@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from app.scene_inputs import frames_in, kitti_intrinsics, kitti_poses
 from matchers import create_matcher, load_image
 from matchers.metrics import rotation_error_deg, translation_error_deg
 from matchers.reconstruction import relative_from_world, two_view_scene
+from pretrain.scene_inputs import frames_in, kitti_intrinsics, kitti_poses
 
 pytestmark = pytest.mark.data
 

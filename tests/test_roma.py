@@ -405,7 +405,7 @@ def test_swapped_files_list_the_mismatch(files):
 
 
 def test_slow_matchers_are_announced():
-    from app import views
+    from matchers import views
 
     roma, sift = REGISTRY["matchanything-roma"], REGISTRY["sift"]
     assert roma.kind == "dense" and roma.cpu_seconds > 10
@@ -428,10 +428,10 @@ def pair_files(io, tmp_path_factory):
 
 
 def test_pipeline_reports_progress_and_shows_certainty(files, pair_files):
-    from app import views
-    from app.pipeline import match_pair
+    from matchers import views
     from matchers.geometry import EstimatorOptions
     from matchers.imageio import load_image
+    from matchers.pipeline import match_pair
 
     matcher = RomaMatcher(weights=str(files[0]), dinov2_weights=str(files[1]), network=REDUCED)
     images = [load_image(path) for path in pair_files]

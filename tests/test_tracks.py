@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from helpers import textured_image
 
-from app.scene_inputs import kitti_intrinsics, kitti_poses
 from app.tracks_job import TrackJob, run_jobs
 from matchers import create_matcher
 from matchers.imageio import ImageLoadError
@@ -17,6 +16,7 @@ from matchers.types import Matches
 from pretrain.accuracy import epipolar_errors, flow_errors, read_trajectory_log
 from pretrain.output import read_pairs, write_outputs
 from pretrain.refine import refine_tracks
+from pretrain.scene_inputs import kitti_intrinsics, kitti_poses
 from pretrain.tracks import (
     TrackConfig,
     Tracks,

@@ -8,7 +8,7 @@ import pytest
 from gradio_client import Client, handle_file
 from helpers import SCREENSHOTS, offline_page
 
-from app.view3d import SceneViewer
+from app.viewers import SceneViewer
 from matchers.reconstruction import Camera, Scene, intrinsics_from_fov
 
 

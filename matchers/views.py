@@ -10,12 +10,10 @@ import zipfile
 
 import numpy as np
 
-from matchers import render
-from matchers.resize import resize_longest_edge
-
-from . import pipeline
+from . import pipeline, render
 from .export import export_files
 from .pipeline import PairOutcome
+from .resize import resize_longest_edge
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720

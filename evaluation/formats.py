@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .store import CONVENTION
+from matchers.types import CONVENTION
 
 
 def read_anhir(path: Path) -> np.ndarray:

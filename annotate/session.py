@@ -12,8 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from annotate import project
-from annotate.assist import (
+from matchers.base import Matcher
+from matchers.geometry import EstimatorOptions
+from matchers.imageio import load_image
+from matchers.pipeline import chance_warning, turn_note
+from matchers.rotation import match_maybe_turned
+
+from . import project
+from .assist import (
     Prediction,
     compare_annotators,
     leave_one_out,
@@ -21,14 +27,8 @@ from annotate.assist import (
     predict_partner,
     spread_suggestions,
 )
-from annotate.store import LandmarkStore, StoreError
-from matchers.base import Matcher
-from matchers.geometry import EstimatorOptions
-from matchers.imageio import load_image
-from matchers.rotation import match_maybe_turned
-
-from .annotate_views import Marker, Viewport, nearest_marker, render_view
-from .pipeline import chance_warning, turn_note
+from .store import LandmarkStore, StoreError
+from .viewport import Marker, Viewport, nearest_marker, render_view
 
 QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
 SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes

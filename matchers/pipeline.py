@@ -9,10 +9,10 @@ from functools import cached_property
 
 import numpy as np
 
-from matchers import render
-from matchers.base import Matcher, Progress
-from matchers.deformation import NonRigid, register_nonrigid
-from matchers.geometry import (
+from . import render
+from .base import Matcher, Progress
+from .deformation import NonRigid, register_nonrigid
+from .geometry import (
     PLANAR_MODELS,
     EstimatorOptions,
     Geometry,
@@ -20,9 +20,9 @@ from matchers.geometry import (
     rectify_pair,
     stretch,
 )
-from matchers.imageio import LoadedImage
-from matchers.rotation import TurnChoice, match_maybe_turned
-from matchers.types import Matches
+from .imageio import LoadedImage
+from .rotation import TurnChoice, match_maybe_turned
+from .types import Matches
 
 # A fit is trusted only with clearly more inliers than the same fit finds on the matches
 # paired at random. The factor was chosen on fresh synthetic pairs: at 2x

@@ -12,16 +12,11 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from matchers import render
-from matchers.imageio import LoadedImage
-
-from . import pipeline
+from . import pipeline, render
+from .imageio import LoadedImage
 from .pipeline import PairOutcome, reliability_warning
+from .types import CONVENTION
 
-CONVENTION = (
-    "pixels of the original images, (x, y), (0, 0) = centre of the top-left pixel; "
-    "image 0 is the source (moving), image 1 the target (fixed)"
-)
 FUSION_EXPORTS = {
     "blend": {"alpha": 0.5},
     "checkerboard": {"tile": 64},

@@ -7,19 +7,16 @@ from pathlib import Path
 
 import numpy as np
 
-from matchers.imageio import LoadedImage
 from matchers.reconstruction import (
-    DEFAULT_FOV_DEG,
     Camera,
     Scene,
     chained_poses,
-    intrinsics_from_focal_35mm,
-    intrinsics_from_fov,
     track_scene,
     world_to_camera,
 )
 from matchers.types import Matches
-from pretrain.tracks import TrackResult
+
+from .tracks import TrackResult
 
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
@@ -32,13 +29,6 @@ def frames_in(folder: Path) -> list[Path]:
     if len(frames) < 2:
         raise ValueError(f"{folder} holds fewer than two frames")
     return frames
-
-
-def intrinsics_for(image: LoadedImage, fov_deg: float | None) -> np.ndarray:
-    """An explicit FOV wins, then the EXIF 35 mm focal length, then the default FOV."""
-    if fov_deg is None and image.focal_35mm:
-        return intrinsics_from_focal_35mm(image.width, image.height, image.focal_35mm)
-    return intrinsics_from_fov(image.width, image.height, fov_deg or DEFAULT_FOV_DEG)
 
 
 def kitti_intrinsics(calib: Path) -> np.ndarray:
