@@ -1,1 +1,3 @@
-"""Landmark ground truth: the store, its formats, and (later) editing, QA and evaluation."""
+"""Landmark ground truth: the SQLite store, the edit session and its viewport, matcher
+suggestions and predicted partners, projects on disk (imports, exports) and their
+evaluation."""

@@ -18,9 +18,9 @@ import numpy as np
 
 from evaluation import formats
 from evaluation.datasets import Dataset, load_birl, load_wxbs
-from matchers.imageio import load_image
+from matchers.imageio import file_sha256, load_image
 
-from .store import LandmarkStore, StoreError, file_sha256
+from .store import LandmarkStore, StoreError
 
 EXPORT_FORMATS = ("anhir", "bigwarp", "corrs", "json")
 ANHIR_COLUMNS = (

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from matchers.base import Matcher
-from matchers.geometry import EstimatorOptions
 from matchers.imageio import load_image
-from matchers.pipeline import chance_warning, turn_note
-from matchers.rotation import match_maybe_turned
+from matchers.pipeline import chance_warning, match_pair, turn_note
+from matchers.prepare import to_grey
+from matchers.settings import MatchSettings
 
 from . import project
 from .assist import (
@@ -59,12 +59,13 @@ class AnnotateSession:
 
     def open_pair(self, store: LandmarkStore, pair_id: int) -> str:
         pair = store.pair(pair_id)
-        images = [
-            load_image(project.image_path(store, i), max_pixels=400_000_000).rgb
+        self.images = tuple(
+            load_image(project.image_path(store, i), max_pixels=400_000_000)
             for i in (pair.image0, pair.image1)
-        ]
+        )
+        images = [image.rgb for image in self.images]
         self.pair_id, self.rgb = pair_id, tuple(images)
-        self.grey = tuple(image.mean(axis=2).astype(np.float32) for image in images)
+        self.grey = tuple(to_grey(image).astype(np.float32) for image in images)
         self.zoom, self.centre = [1.0, 1.0], [None, None]
         self.pending = self.prediction = self.selected = None
         self.suggestions = []
@@ -182,14 +183,14 @@ class AnnotateSession:
 
     # Suggestions -------------------------------------------------------------------
 
-    def suggest(self, store: LandmarkStore, matcher: Matcher, rotation_search: bool = False) -> str:
-        """Well-spread inlier matches to accept or reject (``rotation_search``: image 0
-        matched at four quarter turns, the best kept)."""
+    def suggest(self, store: LandmarkStore, matcher: Matcher, settings: MatchSettings) -> str:
+        """Well-spread inlier matches to accept or reject: the pair registered through the
+        pair pipeline with ``matcher`` as ``settings`` say, fitting a homography when the
+        QA model is one, else an affine."""
         _, points0, _ = self.points(store)
         model = "homography" if self.qa_model == "homography" else "affine"
-        options = EstimatorOptions(model=model)
-        matches, turn = match_maybe_turned(matcher, *self.rgb, options, rotation_search)
-        geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
+        outcome = match_pair(*self.images, matcher, settings.with_estimator(model=model))
+        matches, geometry, turn = outcome.matches, outcome.geometry, outcome.turn
         if not geometry.success:
             self.suggestions = []
             return f"No suggestions: {geometry.reason}."
@@ -201,7 +202,7 @@ class AnnotateSession:
             + (f"; {turn_note(turn)}" if turn else "")
             + "): accept or reject S1."
         )
-        warning = chance_warning(geometry, options.chance_inliers(matches.kpts0, matches.kpts1))
+        warning = chance_warning(geometry, outcome.chance_inliers)
         return f"{message} ⚠ {warning}" if warning else message
 
     def accept_suggestion(self, store: LandmarkStore, annotator: str) -> str:

@@ -13,7 +13,6 @@ pixel; point 0 is in image 0 (moving), point 1 in image 1 (fixed).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sqlite3
@@ -102,14 +101,6 @@ class ImageRecord:
     width: int
     height: int
     path: str | None
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _annotator(name: str) -> str:

@@ -1,1 +1,2 @@
-"""The application layer: command line now, the Gradio app and 3D/rerun views later."""
+"""The interfaces only: the Gradio app and its tabs, the command line, and the viser and
+rerun viewers. Everything they run lives in the layers below."""

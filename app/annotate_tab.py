@@ -17,8 +17,9 @@ from annotate.assist import ASSIST_MODELS
 from annotate.session import QA_COLUMNS, AnnotateSession
 from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+from matchers.settings import MatchSettings
 
-from .ui_common import matcher_label, rotation_search_checkbox, user_errors
+from .ui_common import matcher_label, prealignment, rotation_search_checkbox, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -143,7 +144,11 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def on_suggest(session, matcher_name, rotation_search, progress=gr.Progress()):
         progress(0.1, desc=f"Matching with {REGISTRY[matcher_name].display_name}")
         return edit(
-            lambda s, store: s.suggest(store, cache.get(matcher_name), bool(rotation_search))
+            lambda s, store: s.suggest(
+                store,
+                cache.get(matcher_name),
+                MatchSettings(matcher_name, prealign=prealignment(rotation_search)),
+            )
         )(session)
 
     def on_row(session, evt: gr.SelectData):

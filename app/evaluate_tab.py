@@ -11,11 +11,12 @@ import pandas as pd
 from annotate.evaluate import PROJECT_MODELS, project_dataset
 from annotate.store import LandmarkStore
 from evaluation.report import write_reports
-from evaluation.runner import evaluate, summarize
+from evaluation.runner import dataset_settings, evaluate, summarize
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
+from matchers.settings import MatchSettings
 
-from .ui_common import matcher_label, rotation_search_checkbox, user_errors
+from .ui_common import matcher_label, prealignment, rotation_search_checkbox, user_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -61,10 +62,10 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             progress(finished / steps, desc=f"{result.matcher}: {result.pair}")
 
         for matcher_name in matchers:
-            matcher = cache.get(matcher_name)
-            results += evaluate(
-                matcher, matcher_name, dataset, on_pair=done, rotation_search=bool(rotation_search)
+            settings = dataset_settings(
+                MatchSettings(matcher_name, prealign=prealignment(rotation_search)), dataset
             )
+            results += evaluate(cache.get(matcher_name), settings, dataset, on_pair=done)
         summaries = summarize(results)
         folder = Path(tempfile.mkdtemp(dir=scratch))
         write_reports(results, summaries, folder)

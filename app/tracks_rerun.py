@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from matchers.render import side_by_side
 from pretrain.tracks import TrackResult
 
 OFFSET_GAIN = 10.0  # refinement offsets are sub-pixel; drawn magnified
@@ -35,8 +36,10 @@ def track_colors(track_ids) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB).reshape(-1, 3)
 
 
-def _side_by_side(image0: np.ndarray, image1: np.ndarray) -> np.ndarray:
-    return np.hstack([image0, image1])
+def _pair_canvas(image0: np.ndarray, image1: np.ndarray, kpts0, kpts1):
+    """The two frames side by side at full height, and each match as a line on it."""
+    canvas, place0, place1 = side_by_side(image0, image1, max_height=max(len(image0), len(image1)))
+    return canvas, np.stack([place0(kpts0), place1(kpts1)], axis=1)
 
 
 def write_recording(result: TrackResult, path: Path, max_pairs: int = 200) -> Path:
@@ -62,7 +65,6 @@ def write_recording(result: TrackResult, path: Path, max_pairs: int = 200) -> Pa
     recording = rr.RecordingStream("matchanything_tracks", recording_id=str(uuid.uuid4()))
     recording.save(str(path), default_blueprint=layout)
     frames, tracks = result.frames, result.tracks
-    width = frames.images[0].shape[1]
     observations_before = tracks.points - tracks.offsets
     # Observations are sorted by track, then frame: track i owns rows starts[i]:ends[i].
     starts = np.searchsorted(tracks.track_ids, np.arange(tracks.count), side="left")
@@ -119,34 +121,23 @@ def write_recording(result: TrackResult, path: Path, max_pairs: int = 200) -> Pa
         recording.log("stats/refined_points", rr.Scalars(float(moved.sum())))
     for index, ((a, b), matches) in enumerate(list(result.raw.items())[:max_pairs]):
         recording.set_time("pair", sequence=index)
-        recording.log(
-            "raw_pairs/canvas",
-            rr.Image(_side_by_side(frames.images[a], frames.images[b])).compress(jpeg_quality=70),
+        canvas, lines = _pair_canvas(
+            frames.images[a], frames.images[b], matches.kpts0, matches.kpts1
         )
+        recording.log("raw_pairs/canvas", rr.Image(canvas).compress(jpeg_quality=70))
         recording.log(
-            "raw_pairs/canvas/lines",
-            rr.LineStrips2D(
-                np.stack([matches.kpts0, matches.kpts1 + [width, 0]], axis=1),
-                radii=0.5,
-                colors=[0, 200, 255],
-            ),
+            "raw_pairs/canvas/lines", rr.LineStrips2D(lines, radii=0.5, colors=[0, 200, 255])
         )
         recording.log("stats/raw_matches", rr.Scalars(float(len(matches))))
     for index, pair in enumerate(result.pairs):
         recording.set_time("pair", sequence=index)
-        recording.log(
-            "selected/canvas",
-            rr.Image(
-                _side_by_side(frames.images[pair.frame0], frames.images[pair.frame1])
-            ).compress(jpeg_quality=70),
+        canvas, lines = _pair_canvas(
+            frames.images[pair.frame0], frames.images[pair.frame1], pair.kpts0, pair.kpts1
         )
+        recording.log("selected/canvas", rr.Image(canvas).compress(jpeg_quality=70))
         recording.log(
             "selected/canvas/lines",
-            rr.LineStrips2D(
-                np.stack([pair.kpts0, pair.kpts1 + [width, 0]], axis=1),
-                radii=0.6,
-                colors=track_colors(pair.track_ids),
-            ),
+            rr.LineStrips2D(lines, radii=0.6, colors=track_colors(pair.track_ids)),
         )
         recording.log("stats/selected_pair_matches", rr.Scalars(float(len(pair.kpts0))))
     recording.log(

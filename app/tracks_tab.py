@@ -18,6 +18,8 @@ from .tracks_job import TrackJob
 from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
 from .viewers import RerunWebViewer, SceneViewer
 
+TRACKS = TrackConfig()  # the defaults of the pipeline's settings
+
 
 class TracksSession:
     """One user's tracks run: its output folder and the rerun viewer showing it."""
@@ -114,21 +116,30 @@ def add_tracks_tab(scratch: str, host: str) -> None:
                     value=DEFAULT_MATCHER,
                     label="Matcher",
                 )
-                interval = gr.Number(4, precision=0, minimum=1, label="Keep every N-th frame")
+                interval = gr.Number(
+                    TrackJob.interval, precision=0, minimum=1, label="Keep every N-th frame"
+                )
                 next_frames = gr.Number(
-                    10, precision=0, minimum=1, label="Match with the next K frames"
+                    TRACKS.next_frames, precision=0, minimum=1, label="Match with the next K frames"
                 )
                 merge_window = gr.Radio(
-                    [("7x7 NMS (paper)", 7), ("within 1 px (GIM)", 1)], value=7, label="Merge"
+                    [("7x7 NMS (paper)", 7), ("within 1 px (GIM)", 1)],
+                    value=TRACKS.merge_window,
+                    label="Merge",
                 )
                 max_frames = gr.Number(40, precision=0, minimum=0, label="Frames at most (0 = all)")
                 min_gap = gr.Number(
-                    20, precision=0, minimum=0, label="Pairs: frames apart, more than"
+                    TRACKS.min_frame_gap,
+                    precision=0,
+                    minimum=0,
+                    label="Pairs: frames apart, more than",
                 )
                 min_covisible = gr.Number(
-                    300, precision=0, minimum=1, label="Pairs: co-visible tracks"
+                    TRACKS.min_covisible, precision=0, minimum=1, label="Pairs: co-visible tracks"
                 )
-                min_motion = gr.Number(30, minimum=0, label="Pairs: mean motion (px)")
+                min_motion = gr.Number(
+                    TRACKS.min_motion, minimum=0, label="Pairs: mean motion (px)"
+                )
                 tracks_button = gr.Button("Build tracks", variant="primary", elem_id="tracks_run")
             with gr.Column(scale=3):
                 tracks_summary = gr.Markdown(elem_id="tracks_summary")

@@ -1,4 +1,5 @@
-"""Pieces both tabs of the app use: error handling, labels, viewer links, clean-up."""
+"""Pieces the tabs of the app share: error handling, labels, common widgets, viewer links,
+clean-up."""
 
 from __future__ import annotations
 
@@ -55,6 +56,11 @@ def rotation_search_checkbox(elem_id: str) -> gr.Checkbox:
         label="Unknown orientation: also try image 0 turned by 90°, 180° and 270° (4x the time)",
         elem_id=elem_id,
     )
+
+
+def prealignment(rotation_search: bool) -> str:
+    """The ``MatchSettings.prealign`` the *unknown orientation* checkbox stands for."""
+    return "quarter-turns" if rotation_search else "none"
 
 
 def viewer_link(host: str, port: int, detail: str) -> str:

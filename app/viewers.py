@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from matchers.prepare import resize_longest_edge
 from matchers.reconstruction import Scene, horizontal_fov_deg
-from matchers.resize import resize_longest_edge
 from matchers.scene_export import scene_extent
 
 TEXTURE_MAX_EDGE = 320  # frustum images are downscaled to this for the browser

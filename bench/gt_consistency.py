@@ -10,7 +10,7 @@ which is learned from nothing (the idea of FFT-based normalised-gradient-field a
 "Cross-Sim-NGF", arXiv 2110.10156). Both are compared with the ground truth and with each other
 (mean corner distance, the evaluation's error). Where the search recovers the ground truth
 on the other categories, agrees with the matchers and not with the ground truth, the ground
-truth does not describe the images (SRIF Optical-SAR: see the README).
+truth does not describe the images (SRIF Optical-SAR: see docs/evaluation.md).
 
     python bench/gt_consistency.py ../shared/data/multimodal/srif/Optical-SAR
         ../shared/data/multimodal/srif/Optical-Optical [--pairs 1-10]
@@ -129,7 +129,7 @@ def main() -> None:
             right = dict.fromkeys(matchers, 0)  # within AGREE_PX of the ground truth
             agree = dict.fromkeys(matchers, 0)  # within AGREE_PX of the search
             for pair in dataset.pairs:
-                image0, image1 = load_pair_images(pair)
+                image0, image1 = (image.rgb for image in load_pair_images(pair))
                 w0, h0 = image0.shape[1], image0.shape[0]
                 found = search_transform(image0, image1)
                 search_vs_gt = corner_error(found, pair.H_0to1, w0, h0)

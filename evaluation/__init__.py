@@ -1,1 +1,2 @@
-"""Evaluation over datasets with ground truth: loaders, the paper-protocol runner, reports."""
+"""Evaluation over data with ground truth: the file formats (ANHIR, BigWarp, WxBS, JSON),
+dataset loaders, the paper-protocol runner and reports."""

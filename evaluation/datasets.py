@@ -26,9 +26,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from matchers.prepare import IMAGE_SUFFIXES
+
 from .formats import read_anhir, read_corrs
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 # Harvard protocol (paper supplement): random rotation, translation and scale of one side.
 HARVARD_ROTATION_DEG = 50.0
 HARVARD_TRANSLATION = 0.2  # fraction of the image size

@@ -1,8 +1,9 @@
 """Score matchers on datasets with the paper's protocol.
 
-Per pair: match, fit the dataset's model with RANSAC (3 px, confidence 0.99999,
-2000 iterations, as evaluate_datasets.py; the ``EstimatorOptions`` defaults),
-compute the protocol's error (inf when the fit fails). Per dataset and matcher:
+Per pair: register it through the pair pipeline (``matchers.pipeline.match_pair``) with
+the dataset's model fitted by RANSAC (3 px, confidence 0.99999, 2000 iterations, as
+evaluate_datasets.py; the ``EstimatorOptions`` defaults), compute the protocol's error
+(inf when the fit fails). Per dataset and matcher:
 success rate and AUC at 5/10/20 px, and for landmark datasets with a target diagonal
 (tissue sections) ANHIR rTRE after the fit and after a non-rigid B-spline registration
 under the matches, as the paper registers them.
@@ -10,16 +11,14 @@ under the matches, as the paper registers them.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from matchers.base import Matcher
-from matchers.deformation import register_nonrigid
-from matchers.geometry import EstimatorOptions, symmetric_epipolar_distance, warp_image
-from matchers.imageio import load_image
+from matchers.geometry import SUPPORTED_METHODS, symmetric_epipolar_distance, warp_image
+from matchers.imageio import LoadedImage, load_image
 from matchers.metrics import (
     THRESHOLDS,
     aggregate_rtre,
@@ -29,7 +28,8 @@ from matchers.metrics import (
     success_rates,
     transfer_errors,
 )
-from matchers.rotation import match_maybe_turned
+from matchers.pipeline import PairOutcome, match_pair
+from matchers.settings import MatchSettings
 
 from .datasets import Dataset, EvalPair
 
@@ -62,41 +62,48 @@ class Summary:
     rtre_nonrigid: dict[str, float] | None = field(default=None)
 
 
-def load_pair_images(pair: EvalPair) -> tuple[np.ndarray, np.ndarray]:
-    """(image0, image1) as RGB uint8, with the synthetic warp of image 1 applied."""
-    image0 = load_image(pair.path0).rgb
-    image1 = load_image(pair.path1).rgb
+def load_pair_images(pair: EvalPair) -> tuple[LoadedImage, LoadedImage]:
+    """(image0, image1), with the synthetic warp of image 1 applied."""
+    image0, image1 = load_image(pair.path0), load_image(pair.path1)
     if pair.synthetic_H1 is not None:
-        image1 = warp_image(image1, pair.synthetic_H1, (image1.shape[1], image1.shape[0]))
+        size = (image1.width, image1.height)
+        rgb = warp_image(image1.rgb, pair.synthetic_H1, size)
+        rgb.setflags(write=False)
+        image1 = replace(image1, rgb=rgb, original=rgb)
     return image0, image1
 
 
+def dataset_settings(
+    settings: MatchSettings | str, dataset: Dataset, model: str | None = None
+) -> MatchSettings:
+    """``settings`` (or a matcher name with the default settings) fitting ``model``, else
+    the dataset's own model, with the method kept when that model supports it."""
+    if isinstance(settings, str):
+        settings = MatchSettings(settings)
+    model = model or dataset.model
+    method = settings.estimator.method
+    return settings.with_estimator(
+        model=model, method=method if method in SUPPORTED_METHODS[model] else "ransac"
+    )
+
+
 def evaluate_pair(
-    matcher: Matcher,
-    matcher_name: str,
-    dataset: Dataset,
-    pair: EvalPair,
-    options: EstimatorOptions | None = None,
-    rotation_search: bool = False,
+    matcher: Matcher, settings: MatchSettings, dataset: Dataset, pair: EvalPair
 ) -> PairResult:
-    """Match one pair and score it; ``options`` default to the paper's fit of the
-    dataset's model; ``rotation_search`` matches image 0 at four quarter turns and keeps
-    the turn with the most inliers."""
-    options = options or EstimatorOptions(model=dataset.model)
+    """Register one pair through the pair pipeline (``matcher`` built for
+    ``settings.matcher``) and score it with the dataset's protocol."""
     image0, image1 = load_pair_images(pair)
-    start = time.perf_counter()
-    matches, turn = match_maybe_turned(matcher, image0, image1, options, rotation_search)
-    seconds = time.perf_counter() - start
-    geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
+    outcome = match_pair(image0, image1, matcher, settings)
+    geometry = outcome.geometry
     rtre = rtre_nonrigid = None
     if dataset.protocol == "corners":
-        error = corner_error(geometry.matrix, pair.H_0to1, image0.shape[1], image0.shape[0])
+        error = corner_error(geometry.matrix, pair.H_0to1, image0.width, image0.height)
     elif dataset.protocol == "landmarks":
         errors = transfer_errors(geometry.matrix, pair.points0, pair.points1)
         error = float(np.mean(errors))
         if pair.diagonal1:
             rtre = relative_tre(errors, pair.diagonal1)
-            rtre_nonrigid = _nonrigid_rtre(matches, geometry, options, image0, image1, pair)
+            rtre_nonrigid = _nonrigid_rtre(outcome, pair)
     else:
         error = (
             float(np.mean(symmetric_epipolar_distance(pair.points0, pair.points1, geometry.matrix)))
@@ -106,49 +113,39 @@ def evaluate_pair(
     return PairResult(
         dataset.name,
         pair.name,
-        matcher_name,
-        len(matches),
+        settings.matcher,
+        len(outcome.matches),
         geometry.num_inliers,
-        options.chance_inliers(matches.kpts0, matches.kpts1) if geometry.success else 0,
+        outcome.chance_inliers if geometry.success else 0,
         error if np.isfinite(error) else float("inf"),
         geometry.reason,
-        seconds,
-        None if turn is None else turn.turns,
+        outcome.match_seconds,
+        None if outcome.turn is None else outcome.turn.turns,
         rtre,
         rtre_nonrigid,
     )
 
 
-def _nonrigid_rtre(matches, geometry, options, image0, image1, pair) -> dict[str, float]:
+def _nonrigid_rtre(outcome: PairOutcome, pair: EvalPair) -> dict[str, float]:
     """rTRE after the B-spline registration on top of the affine fit (the affine's own
-    rTRE when the fit failed or too few matches support a deformation)."""
-    if not geometry.success or options.model != "affine":
+    rTRE when too few matches support a deformation; inf when there is no affine)."""
+    registration = replace(outcome, settings=replace(outcome.settings, nonrigid=True)).registration
+    if registration is None:
         return relative_tre(np.full(len(pair.points0), np.inf), pair.diagonal1)
-    registration = register_nonrigid(
-        matches.kpts0,
-        matches.kpts1,
-        (image0.shape[1], image0.shape[0]),
-        (image1.shape[1], image1.shape[0]),
-        affine=geometry,
-        estimator=options,
-    )
     moved = registration.transform_points(pair.points0)
     return relative_tre(np.linalg.norm(moved - pair.points1, axis=1), pair.diagonal1)
 
 
 def evaluate(
     matcher: Matcher,
-    matcher_name: str,
+    settings: MatchSettings,
     dataset: Dataset,
-    options: EstimatorOptions | None = None,
     on_pair: Callable[[PairResult], None] | None = None,
-    rotation_search: bool = False,
 ) -> list[PairResult]:
-    """Evaluate one matcher on every pair of a dataset (``options`` and
-    ``rotation_search`` as in evaluate_pair)."""
+    """Evaluate one matcher on every pair of a dataset (as ``evaluate_pair``)."""
     results = []
     for pair in dataset.pairs:
-        result = evaluate_pair(matcher, matcher_name, dataset, pair, options, rotation_search)
+        result = evaluate_pair(matcher, settings, dataset, pair)
         results.append(result)
         if on_pair:
             on_pair(result)

@@ -1,5 +1,6 @@
-"""Matching core: the Matches type, image input, the matcher registry, geometry,
-metrics and rendering. Knows nothing of the app, rerun or viser."""
+"""Matching core: the Matches type, image input and preparation, the matcher registry and
+models, geometry, the pair pipeline and its settings, metrics, rendering and exports.
+Knows nothing of the app, rerun or viser."""
 
 from .imageio import ImageLoadError, LoadedImage, load_image
 from .registry import DEFAULT_MATCHER, REGISTRY, MatcherCache, create_matcher, get_info

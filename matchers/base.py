@@ -37,12 +37,18 @@ class Matcher(ABC):
     """
 
     DEFAULT_CONF: ClassVar[Mapping[str, Any]] = COMMON_CONF
+    # Options read when the model is built (weights, architecture); every other option is
+    # read at match time and may change with ``configured`` without reloading anything.
+    BUILD_KEYS: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(self, **overrides: Any):
         self.conf = merge_conf(self.DEFAULT_CONF, overrides)
 
     def configured(self, **overrides: Any) -> Matcher:
         """A copy with run-time options changed, sharing any loaded model."""
+        rebuilt = sorted(set(overrides) & self.BUILD_KEYS)
+        if rebuilt:
+            raise ValueError(f"{rebuilt} are read when the model is built: create a new matcher")
         copy = object.__new__(type(self))
         copy.__dict__.update(self.__dict__)
         copy.conf = merge_conf(self.conf, overrides)

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .base import COMMON_CONF, Matcher
-from .resize import resize_longest_edge
+from .prepare import resize_longest_edge, to_grey
 from .types import Matches
 
 CLASSICAL_CONF = {
@@ -24,11 +24,6 @@ CLASSICAL_CONF = {
     "ratio": 0.8,  # Lowe's ratio test threshold on d1 / d2 (None: off)
     "mutual": True,  # keep mutual nearest neighbours only
 }
-
-
-def to_grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 grey from (H, W) grey or (H, W, 3) RGB uint8."""
-    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
 class _OpenCVMatcher(Matcher):

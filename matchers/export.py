@@ -4,18 +4,20 @@
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from . import pipeline, render
+from . import render
 from .imageio import LoadedImage
 from .pipeline import PairOutcome, reliability_warning
+from .prepare import as_rgb
 from .types import CONVENTION
+from .views import render_inliers, render_matches
 
 FUSION_EXPORTS = {
     "blend": {"alpha": 0.5},
@@ -33,7 +35,7 @@ def _image_info(image: LoadedImage) -> dict:
         "height": image.height,
         "format": image.format,
         "dtype": str(image.original.dtype),
-        "sha256": hashlib.sha256(np.ascontiguousarray(image.original).tobytes()).hexdigest(),
+        "sha256": image.sha256,
     }
 
 
@@ -105,12 +107,12 @@ def rendered_images(outcome: PairOutcome) -> dict[str, np.ndarray]:
     """Every rendering of the pair by file stem; warps and overlays at image 1's full size."""
     full_height = max(outcome.image0.height, outcome.image1.height)
     images = {
-        "matches": pipeline.render_matches(outcome, max_height=full_height),
-        "inliers": pipeline.render_inliers(outcome, max_height=full_height),
+        "matches": render_matches(outcome, max_height=full_height),
+        "inliers": render_inliers(outcome, max_height=full_height),
     }
     images.update(outcome.warped_views)
     if "warped" in images:
-        image1 = render.as_rgb(outcome.image1.rgb)
+        image1 = as_rgb(outcome.image1.rgb)
         for mode, params in FUSION_EXPORTS.items():
             images[f"fusion_{mode}"] = render.fuse(mode, images["warped"], image1, **params)
     return images
@@ -128,6 +130,8 @@ def export_files(outcome: PairOutcome) -> dict[str, bytes]:
         "matches.csv": matches_csv(outcome).encode(),
         "matches.json": json.dumps(matches_json(outcome)).encode(),
         "transform.json": json.dumps(transform_json(outcome), indent=2).encode(),
+        # replayable: `matchanything match --settings settings.json IMG0 IMG1`
+        "settings.json": json.dumps(outcome.settings.to_dict(), indent=2).encode(),
     }
     files.update(
         {f"{stem}.png": png_bytes(image) for stem, image in rendered_images(outcome).items()}
@@ -150,3 +154,13 @@ def write_exports(outcome: PairOutcome, folder: Path) -> list[Path]:
         partial.replace(target)
         written.append(target)
     return written
+
+
+def export_zip(outcome: PairOutcome) -> bytes:
+    """Every export of the pair in one zip (matches, transform, settings, full-resolution
+    images)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in export_files(outcome).items():
+            archive.writestr(name, data)
+    return buffer.getvalue()

@@ -79,18 +79,19 @@ class EstimatorOptions:
     max_iters: int = 2000  # OpenCV's default iteration cap
 
     def fit(self, kpts0, kpts1, scores=None, K0=None, K1=None) -> Geometry:
-        return estimate_geometry(
-            kpts0,
-            kpts1,
-            self.model,
-            self.method,
-            self.threshold,
-            self.confidence,
-            self.max_iters,
-            K0,
-            K1,
-            scores,
-        )
+        """Fit ``model`` to matches with the robust ``method``.
+
+        Args:
+            kpts0, kpts1: (N, 2) matched points in pixels of image 0 and image 1.
+            scores: optional (N,) match confidences; PROSAC samples in their order.
+            K0, K1: 3x3 intrinsics, needed by "essential" (whose threshold is then divided
+                by the mean focal length, as the paper's evaluation does).
+
+        Raises:
+            ValueError: an unknown model or method, or one this model does not support
+                (a programming error, unlike too few matches).
+        """
+        return _estimate(kpts0, kpts1, self, K0, K1, scores)
 
     def chance_inliers(self, kpts0, kpts1, K0=None, K1=None, trials: int = 5) -> int:
         """The most inliers this fit finds on the same points paired at random (kpts1
@@ -105,34 +106,8 @@ class EstimatorOptions:
         )
 
 
-def estimate_geometry(
-    kpts0: np.ndarray,
-    kpts1: np.ndarray,
-    model: str = "affine",
-    method: str = "ransac",
-    threshold: float = 3.0,
-    confidence: float = 0.99999,
-    max_iters: int = 2000,
-    K0: np.ndarray | None = None,
-    K1: np.ndarray | None = None,
-    scores: np.ndarray | None = None,
-) -> Geometry:
-    """Fit ``model`` to matches with a robust ``method``.
-
-    Args:
-        kpts0, kpts1: (N, 2) matched points in pixels of image 0 and image 1.
-        model: one of ``MODELS``; "essential" needs the intrinsics K0 and K1 (3x3).
-        method: one of ``SUPPORTED_METHODS[model]``.
-        threshold: inlier threshold in pixels (for "essential", divided by the mean
-            focal length, as the paper's evaluation does).
-        confidence: RANSAC success probability.
-        max_iters: iteration cap.
-        scores: optional (N,) match confidences; PROSAC samples in their order.
-
-    Raises:
-        ValueError: an unknown model or method, or one this model does not support
-            (a programming error, unlike too few matches).
-    """
+def _estimate(kpts0, kpts1, options: EstimatorOptions, K0, K1, scores) -> Geometry:
+    model, method = options.model, options.method
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; choose one of {MODELS}")
     if method not in SUPPORTED_METHODS[model]:
@@ -161,9 +136,9 @@ def estimate_geometry(
             kpts1[order],
             model,
             METHODS[method],
-            threshold,
-            confidence,
-            max_iters,
+            options.threshold,
+            options.confidence,
+            options.max_iters,
             K0,
             K1,
         )

@@ -7,6 +7,7 @@ percentiles when the input has more than 8 bits (thermal, SAR, 16-bit microscopy
 
 from __future__ import annotations
 
+import hashlib
 import io
 import warnings
 from dataclasses import dataclass
@@ -47,6 +48,8 @@ class LoadedImage:
         name: file name or label, for messages and exports.
         format: detected container format ("PNG", "TIFF", ...).
         focal_35mm: EXIF FocalLengthIn35mmFilm when the file has it (for 3D views).
+        sha256: hex digest of the file's bytes (``file_sha256``), the image's identity in
+            the annotation store and in exports.
     """
 
     original: np.ndarray
@@ -54,6 +57,7 @@ class LoadedImage:
     name: str
     format: str
     focal_35mm: float | None = None
+    sha256: str = ""
 
     @property
     def width(self) -> int:
@@ -109,7 +113,23 @@ def load_image(
     pixels.setflags(write=False)
     rgb = to_display_rgb(pixels)
     rgb.setflags(write=False)
-    return LoadedImage(original=pixels, rgb=rgb, name=label, format=kind, focal_35mm=focal)
+    return LoadedImage(
+        original=pixels,
+        rgb=rgb,
+        name=label,
+        format=kind,
+        focal_35mm=focal,
+        sha256=hashlib.sha256(data).hexdigest(),
+    )
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes, read in blocks (the same digest as ``LoadedImage``)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _check_size(width: int, height: int, label: str, max_pixels: int) -> None:

@@ -1,5 +1,5 @@
-"""One pair, end to end: match, fit a model, render. Shared by the CLI and the app;
-knows nothing of either."""
+"""One pair, end to end: match, fit a model, warp. Shared by the CLI, the app, the
+annotation suggestions and the evaluation; knows nothing of any of them."""
 
 from __future__ import annotations
 
@@ -21,7 +21,9 @@ from .geometry import (
     stretch,
 )
 from .imageio import LoadedImage
+from .prepare import as_rgb
 from .rotation import TurnChoice, match_maybe_turned
+from .settings import MatchSettings
 from .types import Matches
 
 # A fit is trusted only with clearly more inliers than the same fit finds on the matches
@@ -42,16 +44,32 @@ class PairOutcome:
 
     image0: LoadedImage
     image1: LoadedImage
-    matcher: str
+    settings: MatchSettings
     matches: Matches
     geometry: Geometry
-    options: EstimatorOptions
     match_seconds: float
     estimate_seconds: float
-    K0: np.ndarray | None = None
-    K1: np.ndarray | None = None
-    nonrigid: bool = False  # warp with a B-spline deformation on top of an affine fit
-    turn: TurnChoice | None = None  # the rotation search's choice, when one ran
+    turn: TurnChoice | None = None  # the quarter-turn search's choice, when one ran
+
+    @property
+    def matcher(self) -> str:
+        return self.settings.matcher
+
+    @property
+    def options(self) -> EstimatorOptions:
+        return self.settings.estimator
+
+    @property
+    def K0(self) -> np.ndarray | None:
+        return self.settings.K0
+
+    @property
+    def K1(self) -> np.ndarray | None:
+        return self.settings.K1
+
+    @property
+    def nonrigid(self) -> bool:
+        return self.settings.nonrigid
 
     @cached_property
     def registration(self) -> NonRigid | None:
@@ -86,7 +104,7 @@ class PairOutcome:
         image0, image1 = self.image0.rgb, self.image1.rgb
         if self.registration is not None:
             size1 = (image1.shape[1], image1.shape[0])
-            views = {"warped": self.registration.warp_image(render.as_rgb(image0), size1)}
+            views = {"warped": self.registration.warp_image(as_rgb(image0), size1)}
         elif geometry.model in PLANAR_MODELS:
             views = {"warped": render.warp_onto(image0, image1, geometry.matrix)}
         else:
@@ -109,63 +127,53 @@ def match_pair(
     image0: LoadedImage,
     image1: LoadedImage,
     matcher: Matcher,
-    matcher_name: str,
-    options: EstimatorOptions,
-    K0: np.ndarray | None = None,
-    K1: np.ndarray | None = None,
-    nonrigid: bool = False,
+    settings: MatchSettings,
     progress: Progress | None = None,
-    rotation_search: bool = False,
 ) -> PairOutcome:
-    """Match two loaded images and fit ``options.model`` (K0, K1: 3x3 intrinsics, for E;
-    ``nonrigid``: warp with a B-spline deformation on top of an affine fit;
-    ``rotation_search``: match image 0 at four quarter turns, keep the best);
+    """Match two loaded images with ``matcher`` (built for ``settings.matcher``, with its
+    run-time options) as ``settings`` say, and fit ``settings.estimator``;
     ``progress(fraction, stage)`` hears from matchers that report their stages."""
     start = time.perf_counter()
     matches, turn = match_maybe_turned(
-        matcher, image0.rgb, image1.rgb, options, rotation_search, K0, K1, progress
+        matcher,
+        image0.rgb,
+        image1.rgb,
+        settings.estimator,
+        settings.prealign == "quarter-turns",
+        settings.K0,
+        settings.K1,
+        progress,
     )
-    match_seconds = time.perf_counter() - start
-    return _fitted(
-        image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid, turn
-    )
+    return _fitted(image0, image1, settings, matches, time.perf_counter() - start, turn)
 
 
-def reestimate(outcome: PairOutcome, options: EstimatorOptions, nonrigid: bool = False):
-    """The same matches with a new robust fit (no re-matching)."""
+def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
+    """The same matches under new fit settings (no re-matching: ``settings`` differ from
+    the outcome's in the estimator, non-rigid step or cameras only)."""
+    before, after = outcome.settings, settings
+    if (before.matcher, dict(before.matcher_options), before.prealign) != (
+        after.matcher,
+        dict(after.matcher_options),
+        after.prealign,
+    ):
+        raise ValueError("the matcher or the pre-alignment changed: match the pair again")
     return _fitted(
         outcome.image0,
         outcome.image1,
-        outcome.matcher,
+        settings,
         outcome.matches,
         outcome.match_seconds,
-        options,
-        outcome.K0,
-        outcome.K1,
-        nonrigid,
         outcome.turn,
     )
 
 
-def _fitted(
-    image0, image1, matcher_name, matches, match_seconds, options, K0, K1, nonrigid, turn
-) -> PairOutcome:
+def _fitted(image0, image1, settings, matches, match_seconds, turn) -> PairOutcome:
     start = time.perf_counter()
-    geometry = options.fit(matches.kpts0, matches.kpts1, matches.confidence, K0, K1)
-    return PairOutcome(
-        image0,
-        image1,
-        matcher_name,
-        matches,
-        geometry,
-        options,
-        match_seconds,
-        time.perf_counter() - start,
-        K0,
-        K1,
-        nonrigid,
-        turn,
+    geometry = settings.estimator.fit(
+        matches.kpts0, matches.kpts1, matches.confidence, settings.K0, settings.K1
     )
+    seconds = time.perf_counter() - start
+    return PairOutcome(image0, image1, settings, matches, geometry, match_seconds, seconds, turn)
 
 
 def chance_warning(geometry: Geometry, chance_inliers: int) -> str | None:
@@ -216,49 +224,3 @@ def turn_note(turn: TurnChoice) -> str:
     """The rotation search's choice in words."""
     counts = " / ".join(map(str, turn.inliers))
     return f"image 0 turned {turn.degrees}° matched best (inliers at 0/90/180/270°: {counts})"
-
-
-def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height: int = 720):
-    """Matches coloured by confidence with a colour-bar legend, strongest drawn last."""
-    matches = outcome.matches
-    if inliers_only and outcome.geometry.success:
-        matches = matches.subset(outcome.geometry.inliers)
-    order = np.argsort(matches.confidence, kind="stable")
-    canvas = render.draw_matches(
-        outcome.image0.rgb,
-        outcome.image1.rgb,
-        matches.kpts0[order],
-        matches.kpts1[order],
-        render.confidence_colors(matches.confidence[order]),
-        max_height=max_height,
-        text=f"{len(matches)} {'inlier ' if inliers_only else ''}matches",
-    )
-    return render.with_legend(canvas, render.legend_colorbar(canvas.shape[1], "confidence"))
-
-
-def render_inliers(outcome: PairOutcome, max_height: int = 720) -> np.ndarray:
-    """Inliers green, outliers red, with a legend."""
-    geometry = outcome.geometry
-    inliers = geometry.inliers if geometry.success else np.zeros(len(outcome.matches), bool)
-    order = np.argsort(inliers, kind="stable")  # outliers first, inliers on top
-    canvas = render.draw_matches(
-        outcome.image0.rgb,
-        outcome.image1.rgb,
-        outcome.matches.kpts0[order],
-        outcome.matches.kpts1[order],
-        render.inlier_colors(inliers[order]),
-        max_height=max_height,
-        text=f"{int(inliers.sum())} / {len(inliers)} inliers ({geometry.model})",
-    )
-    legend = render.legend_swatches(
-        canvas.shape[1], [(render.INLIER_RGB, "inlier"), (render.OUTLIER_RGB, "outlier")]
-    )
-    return render.with_legend(canvas, legend)
-
-
-def fusion(outcome: PairOutcome, mode: str, **params) -> np.ndarray | None:
-    """A fusion overlay of warped image 0 and image 1 (planar models only)."""
-    views = outcome.warped_views
-    if "warped" not in views:
-        return None
-    return render.fuse(mode, views["warped"], render.as_rgb(outcome.image1.rgb), **params)

@@ -7,6 +7,7 @@ import importlib
 import threading
 from collections import OrderedDict
 from collections.abc import Mapping
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -139,7 +140,7 @@ REGISTRY: Mapping[str, MatcherInfo] = _entries(
             "model": {"npe": (224, 224, 640, 640)},  # RoPE: trained on 224 crops, run at 640
         },
         description="The default: a 0.9 M-parameter ELoFTR on a gradient-orientation input, "
-        "pre-trained here on CPU with the MatchAnything recipe in miniature (weights in "
+        "pre-trained on a CPU with the MatchAnything recipe in miniature (weights in "
         "assets/); registers many cross-modal pairs that SIFT, ORB and AKAZE do not.",
     ),
 )
@@ -170,25 +171,48 @@ def markdown_table() -> str:
 
 
 class MatcherCache:
-    """A small thread-safe LRU of built matchers, keyed by name and options.
+    """A small thread-safe LRU of loaded matchers, keyed by name and build options.
 
-    Long-lived processes (the app) hold one; building a model happens once per key
-    even when several requests ask for it at the same time.
+    Run-time options (resolution, thresholds, caps) never reload a model: ``get`` returns
+    the loaded matcher ``configured`` with them. A model loads once per key, outside the
+    cache's lock (one future per key), so a slow load blocks only the requests that wait for
+    that same model. ``loads`` counts the models built.
     """
 
     def __init__(self, capacity: int = 3):
         self.capacity = capacity
+        self.loads = 0
         self._lock = threading.Lock()
-        self._items: OrderedDict[tuple, Matcher] = OrderedDict()
+        self._items: OrderedDict[tuple, Future] = OrderedDict()
 
-    def get(self, name: str, **overrides: Any) -> Matcher:
-        key = (name, tuple(sorted(overrides.items())))
+    def get(self, name: str, **options: Any) -> Matcher:
+        info = get_info(name)
+        build_keys = info.matcher_class().BUILD_KEYS
+        build = {k: v for k, v in options.items() if k in build_keys}
+        run_time = {k: v for k, v in options.items() if k not in build_keys}
+        key = (name, tuple(sorted((k, repr(v)) for k, v in build.items())))
         with self._lock:
-            if key in self._items:
+            future = self._items.get(key)
+            owner = future is None
+            if owner:
+                future = self._items[key] = Future()
+                self.loads += 1
+                self._evict()
+            else:
                 self._items.move_to_end(key)
-                return self._items[key]
-            matcher = create_matcher(name, **overrides)
-            self._items[key] = matcher
-            while len(self._items) > self.capacity:
-                self._items.popitem(last=False)
-            return matcher
+        if owner:
+            try:
+                future.set_result(create_matcher(name, **build))
+            except BaseException as error:
+                with self._lock:
+                    self._items.pop(key, None)
+                future.set_exception(error)
+        matcher = future.result()
+        return matcher.configured(**run_time) if run_time else matcher
+
+    def _evict(self) -> None:
+        """Drop the least recently used finished entries beyond ``capacity`` (their models
+        are freed once no request holds them)."""
+        finished = [key for key, future in self._items.items() if future.done()]
+        for key in finished[: max(len(self._items) - self.capacity, 0)]:
+            del self._items[key]

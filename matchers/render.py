@@ -12,25 +12,12 @@ import cv2
 import numpy as np
 
 from .geometry import warp_image
+from .prepare import as_rgb, to_grey
 
 INLIER_RGB = (40, 200, 60)
 OUTLIER_RGB = (230, 40, 40)
 _GAP = 8  # pixels between the two images
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
-
-
-def as_rgb(image: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 from a grey or RGB uint8 array."""
-    image = np.asarray(image)
-    return np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., :3]
-
-
-def grey(image: np.ndarray) -> np.ndarray:
-    return (
-        image
-        if image.ndim == 2
-        else cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
-    )
 
 
 def colormap(values: np.ndarray, low: float = 0.0, high: float = 1.0) -> np.ndarray:
@@ -179,7 +166,7 @@ def certainty_overlay(image: np.ndarray, certainty: np.ndarray, alpha: float = 0
         np.asarray(certainty, np.float32), (width, height), interpolation=cv2.INTER_LINEAR
     )
     colours = colormap(heat.reshape(-1)).reshape(height, width, 3)
-    return blend(colours, as_rgb(grey(image)), alpha)
+    return blend(colours, as_rgb(to_grey(image)), alpha)
 
 
 # Fusion overlays: both inputs are image 0 warped onto image 1's grid and image 1,
@@ -202,21 +189,22 @@ def checkerboard(warped0: np.ndarray, image1: np.ndarray, tile: int = 64) -> np.
 
 def difference(warped0: np.ndarray, image1: np.ndarray) -> np.ndarray:
     """Absolute grey-level difference, stretched to the full range."""
-    diff = np.abs(grey(warped0).astype(np.int16) - grey(image1).astype(np.int16)).astype(np.float32)
+    grey0, grey1 = to_grey(warped0).astype(np.int16), to_grey(image1).astype(np.int16)
+    diff = np.abs(grey0 - grey1).astype(np.float32)
     peak = max(float(diff.max()), 1.0)
     return as_rgb(np.round(diff * (255.0 / peak)).astype(np.uint8))
 
 
 def false_colour(warped0: np.ndarray, image1: np.ndarray) -> np.ndarray:
     """Warped image 0 in magenta, image 1 in green: aligned structure turns grey/white."""
-    g0, g1 = grey(warped0), grey(image1)
+    g0, g1 = to_grey(warped0), to_grey(image1)
     return np.dstack([g0, g1, g0])
 
 
 def edge_overlay(warped0: np.ndarray, image1: np.ndarray, color=(255, 0, 255)) -> np.ndarray:
     """Canny edges of warped image 0 drawn over a grey image 1."""
-    canvas = as_rgb(grey(image1)).copy()
-    g0 = grey(warped0)
+    canvas = as_rgb(to_grey(image1)).copy()
+    g0 = to_grey(warped0)
     median = float(np.median(g0[g0 > 0])) if (g0 > 0).any() else 128.0
     edges = cv2.Canny(g0, 0.66 * median, 1.33 * median) > 0
     canvas[edges] = color

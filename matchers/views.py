@@ -1,19 +1,17 @@
-"""What the app shows for a matched pair: display-sized renderings and text.
+"""What is shown of a matched pair: the renderings (matches, inliers, fusion), their
+display-sized versions and the summary text.
 
-No gradio here: the UI module wires these to widgets, the tests call them directly.
+No gradio here: the UI wires these to widgets, the CLI and exports call the renderings,
+the tests call them directly.
 """
 
 from __future__ import annotations
 
-import io
-import zipfile
-
 import numpy as np
 
 from . import pipeline, render
-from .export import export_files
 from .pipeline import PairOutcome
-from .resize import resize_longest_edge
+from .prepare import as_rgb, resize_longest_edge
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720
@@ -24,7 +22,7 @@ def for_display(image: np.ndarray | None) -> np.ndarray | None:
 
 
 def matches_view(outcome: PairOutcome, inliers_only: bool) -> np.ndarray:
-    return pipeline.render_matches(outcome, inliers_only, max_height=MATCHES_MAX_HEIGHT)
+    return render_matches(outcome, inliers_only, max_height=MATCHES_MAX_HEIGHT)
 
 
 def warped_view(outcome: PairOutcome) -> np.ndarray | None:
@@ -40,7 +38,7 @@ def warped_view(outcome: PairOutcome) -> np.ndarray | None:
 
 def fusion_view(outcome: PairOutcome, mode: str, alpha: float, tile: int) -> np.ndarray | None:
     params = {"blend": {"alpha": alpha}, "checkerboard": {"tile": int(tile)}}.get(mode, {})
-    return for_display(pipeline.fusion(outcome, mode, **params))
+    return for_display(fusion(outcome, mode, **params))
 
 
 def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
@@ -110,10 +108,47 @@ def nonrigid_line(outcome: PairOutcome) -> str:
     return f"Non-rigid warp: B-spline fitted to {registration.matches_used} matches."
 
 
-def export_zip(outcome: PairOutcome) -> bytes:
-    """Every export of the pair in one zip (matches, transform, full-resolution images)."""
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for name, data in export_files(outcome).items():
-            archive.writestr(name, data)
-    return buffer.getvalue()
+def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height: int = 720):
+    """Matches coloured by confidence with a colour-bar legend, strongest drawn last."""
+    matches = outcome.matches
+    if inliers_only and outcome.geometry.success:
+        matches = matches.subset(outcome.geometry.inliers)
+    order = np.argsort(matches.confidence, kind="stable")
+    canvas = render.draw_matches(
+        outcome.image0.rgb,
+        outcome.image1.rgb,
+        matches.kpts0[order],
+        matches.kpts1[order],
+        render.confidence_colors(matches.confidence[order]),
+        max_height=max_height,
+        text=f"{len(matches)} {'inlier ' if inliers_only else ''}matches",
+    )
+    return render.with_legend(canvas, render.legend_colorbar(canvas.shape[1], "confidence"))
+
+
+def render_inliers(outcome: PairOutcome, max_height: int = 720) -> np.ndarray:
+    """Inliers green, outliers red, with a legend."""
+    geometry = outcome.geometry
+    inliers = geometry.inliers if geometry.success else np.zeros(len(outcome.matches), bool)
+    order = np.argsort(inliers, kind="stable")  # outliers first, inliers on top
+    canvas = render.draw_matches(
+        outcome.image0.rgb,
+        outcome.image1.rgb,
+        outcome.matches.kpts0[order],
+        outcome.matches.kpts1[order],
+        render.inlier_colors(inliers[order]),
+        max_height=max_height,
+        text=f"{int(inliers.sum())} / {len(inliers)} inliers ({geometry.model})",
+    )
+    legend = render.legend_swatches(
+        canvas.shape[1], [(render.INLIER_RGB, "inlier"), (render.OUTLIER_RGB, "outlier")]
+    )
+    return render.with_legend(canvas, legend)
+
+
+def fusion(outcome: PairOutcome, mode: str, **params) -> np.ndarray | None:
+    """A fusion overlay of warped image 0 and image 1 (planar models only)."""
+    views = outcome.warped_views
+    if "warped" not in views:
+        return None
+    return render.fuse(mode, views["warped"], as_rgb(outcome.image1.rgb), **params)

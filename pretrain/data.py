@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from matchers.prepare import IMAGE_SUFFIXES
+
 from .config import DataConfig, StimulusConfig
 from .depth import DepthSource, read_scene
 from .homography import HomographySource
 from .mixture import MixtureSampler
 from .pair import TrainPair
 from .stimulus import Stimulus
-from .video import FRAME_SUFFIXES
 from .video_source import VideoSource
 
 
@@ -20,7 +21,7 @@ def image_files(root: Path, folders) -> list[Path]:
     """Every image file under root/<folder>, sorted."""
     found = []
     for folder in folders:
-        found += [p for p in (root / folder).rglob("*") if p.suffix.lower() in FRAME_SUFFIXES]
+        found += [p for p in (root / folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES]
     return sorted(found)
 
 

@@ -13,7 +13,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .tracks import TrackConfig, Tracks
+from matchers.prepare import to_grey
+
+from .track_types import TrackConfig, Tracks
 from .video import Frames
 
 MAX_REFERENCES = 3  # the most confident views tried as reference
@@ -56,7 +58,7 @@ def _locate(image, template, start, window, iterations: int = 3):
 
 def refine_tracks(tracks: Tracks, frames: Frames, config: TrackConfig) -> Tracks:
     """Tracks with refined points and the offsets each view moved by."""
-    grey = [cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) for image in frames.images]
+    grey = [to_grey(image).astype(np.float32) for image in frames.images]
     patch = (config.refine_patch, config.refine_patch)
     window = (config.refine_patch + 2 * config.refine_search,) * 2
     points = tracks.points.copy()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from matchers.prepare import IMAGE_SUFFIXES
 from matchers.reconstruction import (
     Camera,
     Scene,
@@ -18,14 +19,12 @@ from matchers.types import Matches
 
 from .tracks import TrackResult
 
-FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
-
 
 def frames_in(folder: Path) -> list[Path]:
     """Image files of a folder (or its image_l/ subfolder, KITTI's layout), sorted by name."""
     if (folder / "image_l").is_dir():
         folder = folder / "image_l"
-    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if len(frames) < 2:
         raise ValueError(f"{folder} holds fewer than two frames")
     return frames

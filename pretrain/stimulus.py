@@ -31,13 +31,15 @@ from collections.abc import Callable, Mapping
 import cv2
 import numpy as np
 
+from matchers.prepare import to_grey
+
 from .pair import TrainPair
 
 Generator = Callable[[np.ndarray, "np.ndarray | None", np.random.Generator], "np.ndarray | None"]
 
 
 def _luminance(image: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    return to_grey(image).astype(np.float32) / 255.0
 
 
 def _rgb(grey: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from matchers.eloftr import CONF_METADATA_KEY, OFFICIAL_OFFSET, ELoFTR
+from matchers.prepare import to_grey
 from matchers.render import confidence_colors, draw_matches
 from matchers.weights import load_strict, read_state_dict
 
@@ -36,7 +37,7 @@ from .supervision import coarse_matches, fine_targets, flow_at
 
 def to_grey_tensor(images: list[np.ndarray], device) -> torch.Tensor:
     """(N, 1, H, W) float in [0, 1] from RGB uint8 images."""
-    grey = np.stack([cv2.cvtColor(i, cv2.COLOR_RGB2GRAY) for i in images]).astype(np.float32)
+    grey = np.stack([to_grey(i) for i in images]).astype(np.float32)
     return torch.from_numpy(grey / 255.0)[:, None].to(device)
 
 

@@ -10,8 +10,7 @@ import cv2
 import numpy as np
 
 from matchers.imageio import ImageLoadError, load_image
-
-FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+from matchers.prepare import IMAGE_SUFFIXES
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,7 +46,7 @@ def read_frames(source: str | Path, interval: int = 4, max_frames: int | None = 
     if path.is_dir():
         if (path / "image_l").is_dir():  # KITTI layout
             path = path / "image_l"
-        files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         chosen = _select(len(files), interval, max_frames)
         frames = [(i, files[i].name, load_image(files[i]).rgb) for i in chosen]
     elif zipfile.is_zipfile(path):
@@ -55,7 +54,7 @@ def read_frames(source: str | Path, interval: int = 4, max_frames: int | None = 
             members = sorted(
                 n
                 for n in archive.namelist()
-                if Path(n).suffix.lower() in FRAME_SUFFIXES and not n.startswith("__MACOSX")
+                if Path(n).suffix.lower() in IMAGE_SUFFIXES and not n.startswith("__MACOSX")
             )
             chosen = _select(len(members), interval, max_frames)
             frames = [

@@ -12,7 +12,7 @@ from annotate.evaluate import project_dataset
 from annotate.store import LandmarkStore, StoreError
 from evaluation import formats
 from evaluation.datasets import load_birl
-from evaluation.runner import evaluate
+from evaluation.runner import dataset_settings, evaluate
 from matchers.registry import create_matcher
 
 
@@ -79,8 +79,9 @@ def test_samples_import_once_and_score_as_the_published_evaluator(store, data_di
     assert birl[0].diagonal1 == pytest.approx(1405.1)  # the table's value, kept for rTRE
     sift = create_matcher("sift")
     table = data_dir / "histology/birl/data-images/pairs-imgs-lnds_histol.csv"
-    published = evaluate(sift, "sift", load_birl(table))
-    ours = evaluate(sift, "sift", project_dataset(store, "birl"))
+    birl, project_birl = load_birl(table), project_dataset(store, "birl")
+    published = evaluate(sift, dataset_settings("sift", birl), birl)
+    ours = evaluate(sift, dataset_settings("sift", project_birl), project_birl)
     assert [r.pair for r in ours] == [r.pair for r in published]
     for a, b in zip(ours, published, strict=True):
         assert a.rtre == b.rtre and a.rtre_nonrigid == b.rtre_nonrigid and a.error == b.error

@@ -16,6 +16,7 @@ from annotate.viewport import Viewport
 from app.annotate_tab import annotator_name
 from matchers import Matches, create_matcher
 from matchers.base import Matcher
+from matchers.settings import MatchSettings
 
 
 @pytest.fixture
@@ -94,9 +95,9 @@ class ScrambledSift(Matcher):
 
 def test_suggestions_warn_when_chance_explains_the_fit(opened):
     session, store, _ = opened
-    message = session.suggest(store, create_matcher("sift"))
+    message = session.suggest(store, create_matcher("sift"), MatchSettings("sift"))
     assert message.endswith("accept or reject S1.") and session.suggestions
-    scrambled = session.suggest(store, ScrambledSift())
+    scrambled = session.suggest(store, ScrambledSift(), MatchSettings("sift"))
     assert "paired at random: treat this transform as unreliable" in scrambled
 
 
@@ -108,5 +109,7 @@ def test_suggestions_with_rotation_search_say_which_turn_won(tmp_path):
         images = [project.import_image(store, path) for path in (path0, turned)]
         session = AnnotateSession()
         session.open_pair(store, store.add_pair("p", "turned", *images))
-        message = session.suggest(store, create_matcher("eloftr-tiny"), rotation_search=True)
+        message = session.suggest(
+            store, create_matcher("eloftr-tiny"), MatchSettings(prealign="quarter-turns")
+        )
     assert "image 0 turned 90° matched best" in message and session.suggestions

@@ -13,23 +13,12 @@ from gradio_client import Client, handle_file
 from helpers import write_pair
 from PIL import Image
 
-VIEW = dict(inliers_only=False, fusion_mode="blend", alpha=0.5, tile=64)
-
 
 def match(client, path0, path1, **settings):
-    options = dict(
-        matcher="sift",
-        resize=1600,
-        match_threshold=0.0,
-        max_matches=2000,
-        model="affine",
-        method="ransac",
-        threshold=3.0,
-        **VIEW,
-    )
-    options.update(settings)
+    """/match by name; what is not given keeps the endpoint's defaults."""
+    options = {"matcher": "sift", "resize_max": 1600, **settings}
     return client.predict(
-        handle_file(str(path0)), handle_file(str(path1)), *options.values(), api_name="/match"
+        image0=handle_file(str(path0)), image1=handle_file(str(path1)), **options, api_name="/match"
     )
 
 
@@ -43,8 +32,7 @@ def test_rotation_search_finds_a_turned_image(app_url, tmp_path):
         path0,
         turned,
         matcher="eloftr-tiny",
-        resize=640,
-        nonrigid=False,
+        resize_max=640,
         rotation_search=True,
     )
     assert transform["rotation_search"]["degrees"] == 90 and not transform["warning"]
@@ -64,7 +52,7 @@ def test_match_reestimate_and_export(app_url, tmp_path):
     assert Image.open(warped_png).size == (640, 480)
     assert Image.open(matches_png).size[0] > 1280
     info, *_, transform, _ = client.predict(
-        "homography", "magsac", 2.0, *VIEW.values(), api_name="/reestimate"
+        model="homography", method="magsac", threshold=2.0, api_name="/reestimate"
     )
     assert transform["model"] == "homography" and transform["num_matches"] == count
     assert "homography fit" in info
@@ -97,7 +85,7 @@ def test_corrupt_upload_is_a_message_and_the_app_keeps_serving(app_url, tmp_path
 def test_actions_before_matching_explain_themselves(app_url):
     client = Client(app_url, verbose=False)
     with pytest.raises(Exception, match="Match a pair first"):
-        client.predict("affine", "ransac", 3.0, *VIEW.values(), api_name="/reestimate")
+        client.predict(model="affine", api_name="/reestimate")
     with pytest.raises(Exception, match="nothing to export"):
         client.predict(api_name="/export")
 
@@ -143,7 +131,7 @@ def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
     from annotate.project import import_samples
     from annotate.store import LandmarkStore
     from evaluation.datasets import load_birl
-    from evaluation.runner import evaluate, summarize
+    from evaluation.runner import dataset_settings, evaluate, summarize
     from matchers.registry import create_matcher
 
     with LandmarkStore(app_database) as store:  # another writer beside the running app
@@ -156,7 +144,8 @@ def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
     rows = {row[0]: dict(zip(table["headers"], row, strict=True)) for row in table["data"]}
     assert set(rows) == {"sift", "orb"} and rows["sift"]["pairs"] == 2
     table_csv = data_dir / "histology/birl/data-images/pairs-imgs-lnds_histol.csv"
-    (published,) = summarize(evaluate(create_matcher("sift"), "sift", load_birl(table_csv)))
+    birl = load_birl(table_csv)
+    (published,) = summarize(evaluate(create_matcher("sift"), dataset_settings("sift", birl), birl))
     assert rows["sift"]["rTRE mean"] == round(published.rtre["average_of_mean"], 5)
     assert Path(plot).stat().st_size > 1000
     summary = next(Path(f) for f in files if Path(f).name == "summary.csv")

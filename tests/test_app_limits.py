@@ -26,21 +26,7 @@ def guarded_url():
 
 
 def arguments(path0, path1):
-    return (
-        handle_file(str(path0)),
-        handle_file(str(path1)),
-        "sift",
-        1600,
-        0.0,
-        2000,
-        "affine",
-        "ransac",
-        3.0,
-        False,
-        "blend",
-        0.5,
-        64,
-    )
+    return {"image0": handle_file(str(path0)), "image1": handle_file(str(path1)), "matcher": "sift"}
 
 
 def test_login_is_required(guarded_url):
@@ -54,11 +40,11 @@ def test_too_many_pixels_and_too_large_uploads_are_refused(guarded_url, tmp_path
     small0, small1, _ = write_pair(tmp_path, 400, 300)
     big0, big1, _ = write_pair(tmp_path, 640, 480, seed=9)  # 307 200 px > 200 000
     with pytest.raises(Exception, match="megapixels"):
-        client.predict(*arguments(big0, big1), api_name="/match")
+        client.predict(**arguments(big0, big1), api_name="/match")
     huge = tmp_path / "huge.png"
     Image.effect_noise((1200, 1200), 80).convert("RGB").save(huge)  # > 1 MB of noise
     assert huge.stat().st_size > 1_000_000
     with pytest.raises(Exception):  # noqa: B017 - refused by the upload limit
-        client.predict(*arguments(huge, small1), api_name="/match")
-    *_, transform, _ = client.predict(*arguments(small0, small1), api_name="/match")
+        client.predict(**arguments(huge, small1), api_name="/match")
+    *_, transform, _ = client.predict(**arguments(small0, small1), api_name="/match")
     assert transform["success"]

@@ -10,6 +10,7 @@ from matchers import Matches, create_matcher, load_image, views
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions, stretch, warp_points
 from matchers.pipeline import match_pair
+from matchers.settings import MatchSettings
 
 
 def outcome_for(tmp_path, model="affine"):
@@ -18,8 +19,7 @@ def outcome_for(tmp_path, model="affine"):
         load_image(path0),
         load_image(path1),
         create_matcher("sift"),
-        "sift",
-        EstimatorOptions(model),
+        MatchSettings("sift", estimator=EstimatorOptions(model)),
     )
 
 
@@ -32,8 +32,7 @@ def test_info_reports_counts_and_warns_on_fits_chance_explains(tmp_path):
         outcome.image0,
         outcome.image1,
         create_matcher("sift", max_matches=5),
-        "sift",
-        EstimatorOptions("affine"),
+        MatchSettings("sift", {"max_matches": 5}),
     )
     assert "paired at random: treat this transform as unreliable" in views.info_markdown(few)
     shuffled = np.random.default_rng(0).permutation(len(outcome.matches))
@@ -83,7 +82,7 @@ def test_certainty_view_only_for_dense_matchers(tmp_path):
     sparse = outcome_for(tmp_path)
     assert views.certainty_view(sparse) is None
     dense = match_pair(
-        sparse.image0, sparse.image1, DenseStub(), "dense-stub", EstimatorOptions("affine")
+        sparse.image0, sparse.image1, DenseStub(), MatchSettings("sift")
     )
     heat = views.certainty_view(dense)
     assert heat.shape[1] == 400 and heat.shape[0] == 300 + 40  # overlay + colour bar
@@ -109,9 +108,9 @@ def test_nonrigid_warp_follows_an_elastic_deformation():
         buffer = __import__("io").BytesIO()
         Image.fromarray(image).save(buffer, format="PNG")
         loaded.append(load_image(buffer.getvalue(), name=f"elastic{index}.png"))
-    options = EstimatorOptions("affine", threshold=5.0)
-    affine = match_pair(*loaded, create_matcher("sift"), "sift", options)
-    elastic = reestimate(affine, options, nonrigid=True)
+    settings = MatchSettings("sift", estimator=EstimatorOptions("affine", threshold=5.0))
+    affine = match_pair(*loaded, create_matcher("sift"), settings)
+    elastic = reestimate(affine, dataclasses.replace(settings, nonrigid=True))
     assert elastic.registration.forward is not None
     assert "B-spline fitted to" in views.info_markdown(elastic)
 

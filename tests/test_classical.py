@@ -5,7 +5,7 @@ import pytest
 from helpers import textured_image
 
 from matchers import REGISTRY, MatcherCache, Matches, create_matcher
-from matchers.geometry import estimate_geometry, warp_image, warp_points
+from matchers.geometry import EstimatorOptions, warp_image, warp_points
 from matchers.metrics import corner_error
 
 H_0to1 = np.array([[0.95, -0.17, 30.0], [0.17, 0.95, 5.0], [0.0, 0.0, 1.0]])  # 10 deg, scale 0.96
@@ -24,7 +24,7 @@ def test_recovers_known_similarity(pair, name):
     assert ((0 <= matches.confidence) & (matches.confidence <= 1)).all()
     residual = np.linalg.norm(warp_points(matches.kpts0, H_0to1) - matches.kpts1, axis=1)
     assert np.mean(residual < 3) > 0.8, f"precision at 3 px {np.mean(residual < 3):.2f}"
-    fit = estimate_geometry(matches.kpts0, matches.kpts1, "affine")
+    fit = EstimatorOptions("affine").fit(matches.kpts0, matches.kpts1)
     assert corner_error(fit.matrix, H_0to1, 400, 300) < 2.0
 
 

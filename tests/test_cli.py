@@ -47,6 +47,7 @@ def test_match_writes_consistent_exports(pair_files, tmp_path, capsys):
     assert "inliers" in capsys.readouterr().out
     names = {p.name for p in out.iterdir()}
     assert {
+        "settings.json",
         "matches.csv",
         "matches.json",
         "transform.json",
@@ -178,3 +179,20 @@ def test_list_and_console_script():
     )
     for name in REGISTRY:
         assert name in completed.stdout
+
+
+def test_an_exports_settings_replay_the_same_result(pair_files, tmp_path):
+    first, second = tmp_path / "first", tmp_path / "second"
+    options = ["--matcher", "sift", "--resize", "320", "--model", "homography"]
+    assert main(["match", *map(str, pair_files), *options, "--out", str(first)]) == 0
+    settings = json.loads((first / "settings.json").read_text())
+    assert settings["matcher"] == "sift" and settings["matcher_options"] == {"resize_max": 320}
+    assert settings["estimator"]["model"] == "homography"
+    replay = ["match", *map(str, pair_files), "--settings", str(first / "settings.json")]
+    assert main([*replay, "--out", str(second)]) == 0
+    for name in ("matches.csv", "settings.json"):
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
+    transforms = [json.loads((folder / "transform.json").read_text()) for folder in (first, second)]
+    assert transforms[0]["matrix"] == transforms[1]["matrix"]
+    (tmp_path / "bad.json").write_text('{"matcher": "sift", "colour": "blue"}')
+    assert main([*replay[:3], "--settings", str(tmp_path / "bad.json")]) == 2

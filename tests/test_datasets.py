@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from evaluation.datasets import EvalPair, discover, harvard_transform, parse_positions
-from evaluation.runner import evaluate, evaluate_pair
+from evaluation.runner import dataset_settings, evaluate, evaluate_pair
 from matchers import create_matcher
-from matchers.geometry import estimate_geometry, symmetric_epipolar_distance
+from matchers.geometry import EstimatorOptions, symmetric_epipolar_distance
 
 pytestmark = pytest.mark.data
 
@@ -75,7 +75,7 @@ def test_harvard_gt_direction_same_modality(data_dir):
     same = EvalPair(
         pair.name, pair.path1, pair.path1, H_0to1=pair.H_0to1, synthetic_H1=pair.synthetic_H1
     )
-    result = evaluate_pair(create_matcher("sift"), "sift", dataset, same)
+    result = evaluate_pair(create_matcher("sift"), dataset_settings("sift", dataset), dataset, same)
     assert result.error < 3.0
 
 
@@ -90,7 +90,7 @@ def test_birl_pairs_landmarks_and_diagonal(data_dir):
 
 def test_birl_rigid_artificial_pair_is_solved(data_dir):
     mix = only(discover(data_dir / "histology/birl"), "birl/mix").select([1])
-    (result,) = evaluate(create_matcher("sift"), "sift", mix)
+    (result,) = evaluate(create_matcher("sift"), dataset_settings("sift", mix), mix)
     assert result.rtre["mean"] < 0.01
 
 
@@ -101,7 +101,7 @@ def test_oxford_and_wxbs_layouts(data_dir):
     assert wxbs.protocol == "epipolar" and len(wxbs.pairs) == 4
     for pair in wxbs.pairs:
         # The GT correspondences are consistent with one epipolar geometry.
-        fit = estimate_geometry(pair.points0, pair.points1, "fundamental", "lmeds")
+        fit = EstimatorOptions("fundamental", "lmeds").fit(pair.points0, pair.points1)
         assert np.median(symmetric_epipolar_distance(pair.points0, pair.points1, fit.matrix)) < 3.0
 
 
@@ -111,7 +111,11 @@ def test_same_seed_same_pairs_same_numbers(data_dir):
         discover(data_dir / "multimodal/srif/Optical-Optical")[0].select([1, 2]),
     ]
     runs = [
-        [r.error for d in datasets for r in evaluate(create_matcher("orb"), "orb", d)]
+        [
+            r.error
+            for d in datasets
+            for r in evaluate(create_matcher("orb"), dataset_settings("orb", d), d)
+        ]
         for _ in range(2)
     ]
     assert runs[0] == runs[1]

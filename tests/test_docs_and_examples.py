@@ -36,3 +36,12 @@ def test_quick_start_pair_is_registered_by_the_default_matcher():
     landmarks1 = read_anhir(EXAMPLES / "histology_reference.csv")
     error = landmark_error(fit.matrix, landmarks0, landmarks1)
     assert fit.success and error < 5.0, f"landmark error {error:.1f} px"
+
+
+def test_readme_library_snippet_runs(capsys, monkeypatch):
+    readme = (ROOT / "README.md").read_text()
+    snippet = readme.split("```python\n")[1].split("```")[0]
+    monkeypatch.chdir(ROOT)
+    exec(compile(snippet, "README.md", "exec"), {})
+    count, inliers, *_ = capsys.readouterr().out.split()
+    assert int(count) > 50 and int(inliers) > 20

@@ -5,12 +5,16 @@ import numpy as np
 import pytest
 
 from evaluation.datasets import discover
-from evaluation.runner import evaluate, load_pair_images, summarize
+from evaluation.runner import dataset_settings, evaluate, load_pair_images, summarize
 from matchers import create_matcher, load_image
-from matchers.geometry import estimate_geometry
+from matchers.geometry import EstimatorOptions
 from matchers.metrics import corner_error, exact_auc, success_rates
+from matchers.prepare import to_grey
 
 pytestmark = pytest.mark.data
+
+
+SIFT = create_matcher("sift")
 
 
 def test_sift_recovers_graf1_to_graf3(data_dir):
@@ -19,7 +23,7 @@ def test_sift_recovers_graf1_to_graf3(data_dir):
     storage = cv2.FileStorage(str(folder / "H1to3p.xml"), cv2.FILE_STORAGE_READ)
     H_gt = storage.getNode("H13").mat()
     matches = create_matcher("sift").match(image0.rgb, image1.rgb)
-    fit = estimate_geometry(matches.kpts0, matches.kpts1, "homography", "ransac", threshold=2.0)
+    fit = EstimatorOptions("homography", "ransac", threshold=2.0).fit(matches.kpts0, matches.kpts1)
     error = corner_error(fit.matrix, H_gt, image0.width, image0.height)
     print(
         f"graf1->graf3: {len(matches)} matches, {fit.num_inliers} inliers, "
@@ -32,7 +36,7 @@ def plain_opencv_sift_errors(dataset):
     """The issue's baseline: 8k SIFT, ratio 0.8, affine RANSAC 3 px, nothing else."""
     errors = []
     for pair in dataset.pairs:
-        image0, image1 = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in load_pair_images(pair))
+        image0, image1 = (to_grey(im.rgb) for im in load_pair_images(pair))
         sift = cv2.SIFT_create(8000)
         k0, d0 = sift.detectAndCompute(image0, None)
         k1, d1 = sift.detectAndCompute(image1, None)
@@ -56,7 +60,9 @@ def plain_opencv_sift_errors(dataset):
 def test_sift_on_srif_optical_optical_matches_the_plain_baseline(data_dir):
     dataset = discover(data_dir / "multimodal/srif/Optical-Optical")[0].select(list(range(1, 11)))
     baseline = plain_opencv_sift_errors(dataset)
-    (ours,) = summarize(evaluate(create_matcher("sift"), "sift", dataset))
+    (ours,) = summarize(
+        evaluate(create_matcher("sift"), dataset_settings("sift", dataset), dataset)
+    )
     base_sr, base_auc = success_rates(baseline), exact_auc(baseline)
     print(f"ours SR {ours.success} AUC {ours.auc}; baseline SR {base_sr} AUC {base_auc}")
     assert ours.success[20] >= base_sr[20] and ours.success[20] >= 0.6
@@ -65,5 +71,7 @@ def test_sift_on_srif_optical_optical_matches_the_plain_baseline(data_dir):
 
 def test_sift_fails_on_optical_map_as_in_the_paper(data_dir):
     dataset = discover(data_dir / "multimodal/srif/Optical-Map")[0].select(list(range(1, 11)))
-    (summary,) = summarize(evaluate(create_matcher("sift"), "sift", dataset))
+    (summary,) = summarize(
+        evaluate(create_matcher("sift"), dataset_settings("sift", dataset), dataset)
+    )
     assert summary.success[10] <= 0.1

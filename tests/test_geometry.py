@@ -9,7 +9,6 @@ from matchers.geometry import (
     MODELS,
     SUPPORTED_METHODS,
     EstimatorOptions,
-    estimate_geometry,
     fundamental_from_essential,
     relative_pose,
     symmetric_epipolar_distance,
@@ -54,7 +53,7 @@ def with_outliers(H, count=200, outlier_fraction=0.3, noise=0.3):
 def test_planar_models_recover_known_transform(model, method):
     H = TRANSFORMS[model]
     points0, points1, truth = with_outliers(H, outlier_fraction=0.2 if method == "lmeds" else 0.3)
-    result = estimate_geometry(points0, points1, model, method, threshold=2.0)
+    result = EstimatorOptions(model, method, threshold=2.0).fit(points0, points1)
     assert result.success and result.reason == ""
     grid = np.array([[0, 0], [500, 0], [0, 500], [500, 500]], float)
     assert np.abs(warp_points(grid, result.matrix) - warp_points(grid, H)).max() < 1.5
@@ -78,29 +77,29 @@ def test_chance_inliers_separate_a_true_fit_from_random_matches(model):
 
 def test_unsupported_method_is_a_programming_error():
     with pytest.raises(ValueError, match="supports"):
-        estimate_geometry(np.zeros((10, 2)), np.zeros((10, 2)), "similarity", "magsac")
+        EstimatorOptions("similarity", "magsac").fit(np.zeros((10, 2)), np.zeros((10, 2)))
     with pytest.raises(ValueError, match="unknown model"):
-        estimate_geometry(np.zeros((10, 2)), np.zeros((10, 2)), "rigid3d")
+        EstimatorOptions("rigid3d").fit(np.zeros((10, 2)), np.zeros((10, 2)))
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_too_few_matches_is_a_result_not_an_exception(model):
-    result = estimate_geometry(
-        np.zeros((1, 2)), np.zeros((1, 2)), model, K0=np.eye(3), K1=np.eye(3)
+    result = EstimatorOptions(model).fit(
+        np.zeros((1, 2)), np.zeros((1, 2)), K0=np.eye(3), K1=np.eye(3)
     )
     assert not result.success and result.matrix is None
     assert "needs at least" in result.reason
     assert result.inliers.shape == (1,) and not result.inliers.any()
-    empty = estimate_geometry(np.zeros((0, 2)), np.zeros((0, 2)), model)
+    empty = EstimatorOptions(model).fit(np.zeros((0, 2)), np.zeros((0, 2)))
     assert not empty.success and empty.inliers.shape == (0,)
 
 
 @pytest.mark.parametrize("model", ["affine", "homography", "fundamental"])
 def test_degenerate_input_does_not_raise(model):
     same = np.tile([[5.0, 5.0]], (20, 1))
-    result = estimate_geometry(same, same, model)
+    result = EstimatorOptions(model).fit(same, same)
     assert not result.success and result.reason
-    nan = estimate_geometry(np.full((20, 2), np.nan), same, model)
+    nan = EstimatorOptions(model).fit(np.full((20, 2), np.nan), same)
     assert not nan.success and "non-finite" in nan.reason
 
 
@@ -119,7 +118,7 @@ def test_fundamental_matrix_explains_inliers():
     pixels0, pixels1, *_ = two_views()
     pixels1 = pixels1 + RNG.normal(0, 0.3, pixels1.shape)
     pixels1[:60] = RNG.uniform(0, 640, (60, 2))
-    result = estimate_geometry(pixels0, pixels1, "fundamental", "magsac", threshold=1.0)
+    result = EstimatorOptions("fundamental", "magsac", threshold=1.0).fit(pixels0, pixels1)
     assert result.success
     assert np.median(symmetric_epipolar_distance(pixels0[60:], pixels1[60:], result.matrix)) < 0.5
     assert result.inliers[60:].mean() > 0.95 and result.inliers[:60].mean() < 0.2
@@ -141,7 +140,7 @@ def test_essential_matrix_and_relative_pose():
 
 
 def test_essential_without_intrinsics_fails_cleanly():
-    result = estimate_geometry(RNG.random((10, 2)), RNG.random((10, 2)), "essential")
+    result = EstimatorOptions("essential").fit(RNG.random((10, 2)), RNG.random((10, 2)))
     assert not result.success and "intrinsics" in result.reason
 
 
@@ -215,7 +214,7 @@ def test_estimate_recovers_any_exact_homography(params):
     target = warp_points(grid, H)
     if not np.isfinite(target).all() or np.abs(target).max() > 1e5:
         return
-    result = estimate_geometry(grid, target, "homography", threshold=1.0)
+    result = EstimatorOptions("homography", threshold=1.0).fit(grid, target)
     assert result.success and result.inliers.all()
     np.testing.assert_allclose(
         warp_points(grid, result.matrix), target, atol=1e-3 * (1 + np.abs(target).max())

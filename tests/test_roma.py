@@ -432,6 +432,7 @@ def test_pipeline_reports_progress_and_shows_certainty(files, pair_files):
     from matchers.geometry import EstimatorOptions
     from matchers.imageio import load_image
     from matchers.pipeline import match_pair
+    from matchers.settings import MatchSettings
 
     matcher = RomaMatcher(weights=str(files[0]), dinov2_weights=str(files[1]), network=REDUCED)
     images = [load_image(path) for path in pair_files]
@@ -439,8 +440,7 @@ def test_pipeline_reports_progress_and_shows_certainty(files, pair_files):
     outcome = match_pair(
         *images,
         matcher,
-        "matchanything-roma",
-        EstimatorOptions("homography"),
+        MatchSettings("matchanything-roma", estimator=EstimatorOptions("homography")),
         progress=lambda fraction, stage: stages.append((fraction, stage)),
     )
     assert [f for f, _ in stages] == sorted(f for f, _ in stages) and stages[-1][0] == 1.0

@@ -10,8 +10,7 @@ import numpy as np
 import torch
 
 from ..base import COMMON_CONF, Matcher
-from ..classical import to_grey
-from ..resize import resize_to, target_size
+from ..prepare import resize_to, target_size, to_grey
 from ..types import Matches
 from ..weights import WeightsSpec, load_strict, read_state_dict, strip_prefix
 from .network import OFFICIAL_OFFSET, ELoFTR
@@ -22,7 +21,7 @@ DEFAULT_CONF: dict[str, Any] = {
     "match_threshold": 0.1,  # coarse confidence threshold (MatchAnything default; >= 0.01)
     "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
-    "bf16": False,  # bfloat16 autocast (1.5x faster with native CPU bf16, less precise: README)
+    "bf16": False,  # bfloat16 autocast (faster on CPUs with native bf16, less precise: bench/)
     "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
@@ -74,6 +73,7 @@ class ELoFTRMatcher(Matcher):
     """MatchAnything-ELoFTR behind the common interface (weights needed)."""
 
     DEFAULT_CONF = DEFAULT_CONF
+    BUILD_KEYS = frozenset({"weights", "fuse_repvgg", "model"})
 
     def __init__(self, **overrides: Any):
         super().__init__(**overrides)

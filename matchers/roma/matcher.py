@@ -10,8 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from ..base import COMMON_CONF, Matcher, Progress
-from ..render import as_rgb
-from ..resize import resize_longest_edge
+from ..prepare import as_rgb, resize_longest_edge
 from ..types import Matches
 from ..weights import WeightsBundle, WeightsSpec, load_strict, read_state_dict
 from .network import RomaNetwork
@@ -105,6 +104,7 @@ class RomaMatcher(Matcher):
     (1.0 above ``sample_threshold``)."""
 
     DEFAULT_CONF = DEFAULT_CONF
+    BUILD_KEYS = frozenset({"weights", "dinov2_weights", "network"})
 
     def __init__(self, **overrides: Any):
         super().__init__(**overrides)

@@ -5,7 +5,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from matchers.resize import resize_longest_edge, resize_to, target_size
+from matchers.prepare import resize_longest_edge, resize_to, target_size
 
 
 def test_target_size_bounds_the_longest_edge_and_never_upsamples():

@@ -1,4 +1,5 @@
-"""The resize policy: matchers work on a copy whose longest edge is bounded.
+"""Image preparation, in one place: the file suffixes we read, grey and RGB conversion,
+and the resize policy (matchers work on a copy whose longest edge is bounded).
 
 Coordinates found on the resized copy go back to original pixels in exactly one
 place, ``Resized.to_original``. With (0, 0) the centre of the top-left pixel, a
@@ -12,6 +13,23 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")  # lower case
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) grey from (H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA, same dtype (ITU-R
+    BT.601 weights, as OpenCV)."""
+    image = np.asarray(image)
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
+
+
+def as_rgb(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) from a grey, RGB or RGBA array."""
+    image = np.asarray(image)
+    return np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., :3]
 
 
 @dataclass(frozen=True, eq=False)
