@@ -111,9 +111,11 @@ def test_configured_copies_share_state_and_validate(pair):
 
 
 def test_cache_builds_once_per_key_and_evicts():
-    cache = MatcherCache(capacity=2)
+    cache = MatcherCache(capacity=1)
     first = cache.get("sift")
     assert cache.get("sift") is first
-    assert cache.get("sift", ratio=0.7) is not first
+    tuned = cache.get("sift", ratio=0.7)  # a run-time option: the same model, configured
+    assert tuned is not first and tuned.conf["ratio"] == 0.7 != first.conf["ratio"]
     cache.get("orb")
     assert cache.get("sift") is not first  # evicted as least recently used
+    assert cache.loads == 3

@@ -54,19 +54,13 @@ def test_app_opens_a_3d_view_of_a_kitti_pair(app_url, data_dir):
     frames = data_dir / "video/kitti_seq1/image_l"
     client = Client(app_url, verbose=False)
     client.predict(
-        handle_file(str(frames / "000000.png")),
-        handle_file(str(frames / "000003.png")),
-        "sift",
-        1600,
-        0.0,
-        2000,
-        "fundamental",
-        "magsac",
-        1.0,
-        False,
-        "blend",
-        0.5,
-        64,
+        image0=handle_file(str(frames / "000000.png")),
+        image1=handle_file(str(frames / "000003.png")),
+        matcher="sift",
+        resize_max=1600,
+        model="fundamental",
+        method="magsac",
+        threshold=1.0,
         api_name="/match",
     )
     link = client.predict(60, api_name="/view3d")
