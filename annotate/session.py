@@ -191,6 +191,12 @@ class AnnotateSession:
         model = "homography" if self.qa_model == "homography" else "affine"
         outcome = match_pair(*self.images, matcher, settings.with_estimator(model=model))
         matches, geometry, turn = outcome.matches, outcome.geometry, outcome.turn
+        if outcome.global_only:
+            self.suggestions = []
+            return (
+                "No suggestions: no matching beat chance; the global alignment alone has no "
+                "local matches to offer. Try another matcher or place a few landmarks."
+            )
         if not geometry.success:
             self.suggestions = []
             return f"No suggestions: {geometry.reason}."

@@ -19,7 +19,7 @@ from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import MatchSettings
 
-from .ui_common import matcher_label, prealignment, rotation_search_checkbox, user_errors
+from .ui_common import matcher_label, prealign_radio, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -141,13 +141,13 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
 
         return run
 
-    def on_suggest(session, matcher_name, rotation_search, progress=gr.Progress()):
+    def on_suggest(session, matcher_name, prealign, progress=gr.Progress()):
         progress(0.1, desc=f"Matching with {REGISTRY[matcher_name].display_name}")
         return edit(
             lambda s, store: s.suggest(
                 store,
                 cache.get(matcher_name),
-                MatchSettings(matcher_name, prealign=prealignment(rotation_search)),
+                MatchSettings(matcher_name, prealign=prealign),
             )
         )(session)
 
@@ -251,7 +251,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     value=DEFAULT_MATCHER,
                     label="Matcher for suggestions",
                 )
-                suggest_rotation_search = rotation_search_checkbox("suggest_rotation_search")
+                suggest_prealign = prealign_radio("suggest_prealign")
                 suggest = gr.Button("Suggest from matcher", elem_id="suggest")
                 with gr.Row():
                     accept_suggestion = gr.Button("Accept S1", elem_id="accept_suggestion")
@@ -310,7 +310,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         reject_suggestion.click(
             edit(lambda s, store: s.reject_suggestion()), session, outputs, **private
         )
-        suggest.click(on_suggest, [session, matcher, suggest_rotation_search], outputs, **private)
+        suggest.click(on_suggest, [session, matcher, suggest_prealign], outputs, **private)
         table.select(on_row, session, outputs, **private)
         compare.click(on_compare, [session, first, second], comparison, **private)
         export.click(on_export, [session, export_format], exported, **private)

@@ -16,7 +16,7 @@ from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import MatchSettings
 
-from .ui_common import matcher_label, prealignment, rotation_search_checkbox, user_errors
+from .ui_common import PREALIGN_DEFAULT, matcher_label, prealign_radio, user_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -47,7 +47,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             return gr.Dropdown(choices=store.projects())
 
     @user_errors
-    def on_evaluate(name, matchers, model, rotation_search=False, progress=gr.Progress()):
+    def on_evaluate(name, matchers, model, prealign=PREALIGN_DEFAULT, progress=gr.Progress()):
         if not name:
             raise gr.Error("Pick a project.")
         if not matchers:
@@ -63,7 +63,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
 
         for matcher_name in matchers:
             settings = dataset_settings(
-                MatchSettings(matcher_name, prealign=prealignment(rotation_search)), dataset
+                MatchSettings(matcher_name, prealign=prealign), dataset
             )
             results += evaluate(cache.get(matcher_name), settings, dataset, on_pair=done)
         summaries = summarize(results)
@@ -73,7 +73,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
         note = (
             f"{len(dataset.pairs)} pairs of **{name}** scored with the {model} model "
             f"({dataset.protocol} protocol)"
-            + (", image 0 searched at four quarter turns." if rotation_search else ".")
+            + f", pre-alignment: {prealign}."
         )
         return (
             pd.DataFrame(rows, columns=headers),
@@ -102,7 +102,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             label="Matchers",
             elem_id="eval_matchers",
         )
-        rotation_search = rotation_search_checkbox("eval_rotation_search")
+        prealign = prealign_radio("eval_prealign")
         run = gr.Button("Evaluate", variant="primary", elem_id="evaluate")
         note = gr.Markdown(elem_id="eval_note")
         table = gr.Dataframe(interactive=False, elem_id="eval_table")
@@ -114,7 +114,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
         tab.select(on_projects, None, project_name, api_visibility="private")
         run.click(
             on_evaluate,
-            [project_name, matchers, model, rotation_search],
+            [project_name, matchers, model, prealign],
             [table, plot, files, note],
             api_name="evaluate_project",
         )

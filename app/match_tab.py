@@ -20,17 +20,18 @@ from matchers.export import export_zip, transform_json
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import LoadedImage, load_image
 from matchers.pipeline import PairOutcome, match_pair, reestimate
+from matchers.prealign import HYPOTHESES
 from matchers.reconstruction import intrinsics_for, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.rotation import TURNS
 from matchers.settings import MatchSettings
 
 from .ui_common import (
+    PREALIGN_DEFAULT,
     close_resource,
     fov_slider,
     matcher_label,
-    prealignment,
-    rotation_search_checkbox,
+    prealign_radio,
     user_errors,
     viewer_link,
 )
@@ -69,7 +70,7 @@ def ui_settings(
     method: str,
     threshold: float,
     nonrigid: bool,
-    rotation_search: bool,
+    prealign: str,
 ) -> MatchSettings:
     """The settings the Match tab's widgets describe (None: the matcher's default)."""
     options = {
@@ -81,9 +82,14 @@ def ui_settings(
         matcher,
         {k: v for k, v in options.items() if v is not None or k == "max_matches"},
         EstimatorOptions(model, method, float(threshold)),
-        prealignment(bool(rotation_search)),
+        prealign,
         bool(nonrigid),
     )
+
+
+def matchings(prealign: str) -> int:
+    """The most times a pre-alignment matches the pair."""
+    return {"global": HYPOTHESES + 1, "quarter-turns": len(TURNS)}.get(prealign, 1)
 
 
 def remove_folder(folder: str | None) -> None:
@@ -134,7 +140,7 @@ class MatchHandlers:
         method: str = ESTIMATOR.method,
         threshold: float = ESTIMATOR.threshold,
         nonrigid: bool = False,
-        rotation_search: bool = False,
+        prealign: str = PREALIGN_DEFAULT,
         inliers_only: bool = False,
         fusion_mode: str = "blend",
         alpha: float = 0.5,
@@ -152,10 +158,10 @@ class MatchHandlers:
             method,
             threshold,
             nonrigid,
-            rotation_search,
+            prealign,
         )
         info = REGISTRY[matcher]
-        slow = views.slow_warning(info, len(TURNS) if rotation_search else 1)
+        slow = views.slow_warning(info, matchings(prealign))
         if slow:
             gr.Warning(slow)
         progress(0.15, desc=f"Matching with {info.display_name}")
@@ -303,7 +309,7 @@ def add_match_tab(
                     max_matches = gr.Number(
                         APP_MAX_MATCHES, precision=0, minimum=0, label="Maximum matches (0 = all)"
                     )
-                    rotation_search = rotation_search_checkbox("rotation_search")
+                    prealign = prealign_radio("prealign")
                 with gr.Accordion("Geometry", open=True):
                     model = gr.Radio(
                         list(APP_MODELS),
@@ -414,7 +420,7 @@ def add_match_tab(
             method,
             threshold,
             nonrigid,
-            rotation_search,
+            prealign,
             *view_inputs,
         ],
         outputs,

@@ -10,9 +10,11 @@ import gradio as gr
 
 from matchers.imageio import ImageLoadError
 from matchers.reconstruction import DEFAULT_FOV_DEG
+from matchers.settings import MatchSettings
 from matchers.weights import WeightsError
 
 log = logging.getLogger(__name__)
+PREALIGN_DEFAULT = MatchSettings.__dataclass_fields__["prealign"].default
 
 
 def user_errors(handler):
@@ -49,18 +51,18 @@ def fov_slider(label: str) -> gr.Slider:
     return gr.Slider(20, 120, value=DEFAULT_FOV_DEG, step=1, label=label)
 
 
-def rotation_search_checkbox(elem_id: str) -> gr.Checkbox:
-    """The *unknown orientation* option (``matchers.rotation``), off by default."""
-    return gr.Checkbox(
-        False,
-        label="Unknown orientation: also try image 0 turned by 90°, 180° and 270° (4x the time)",
-        elem_id=elem_id,
+PREALIGN_CHOICES = [
+    ("Global alignment, then matching", "global"),
+    ("None", "none"),
+    ("Quarter turns of image 0 (4x the time)", "quarter-turns"),
+]
+
+
+def prealign_radio(elem_id: str) -> gr.Radio:
+    """How image 0 is brought near image 1 before matching (``MatchSettings.prealign``)."""
+    return gr.Radio(
+        PREALIGN_CHOICES, value=PREALIGN_DEFAULT, label="Pre-alignment", elem_id=elem_id
     )
-
-
-def prealignment(rotation_search: bool) -> str:
-    """The ``MatchSettings.prealign`` the *unknown orientation* checkbox stands for."""
-    return "quarter-turns" if rotation_search else "none"
 
 
 def viewer_link(host: str, port: int, detail: str) -> str:

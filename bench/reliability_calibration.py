@@ -5,7 +5,7 @@ config's stimulus), matches them, fits a homography (RANSAC, 3 px, the default s
 calls the fit right when it maps image 0's pixels within --tolerance px of the ground truth
 on average. For each factor it prints how many right and wrong fits a warning at
 "inliers < factor x chance inliers" (``EstimatorOptions.chance_inliers``) would flag. This
-is how the app's ``RELIABLE_FACTOR`` was chosen; no evaluation set is involved.
+is how ``matchers.reliability.RELIABLE_FACTOR`` was chosen; no evaluation set is involved.
 
     python bench/reliability_calibration.py [--matchers eloftr-tiny sift] [--pairs 60]
                                             [--size 448] [--stimulus 0.5]

@@ -100,6 +100,37 @@ def transform_json(outcome: PairOutcome) -> dict:
         "rotation_search": None
         if outcome.turn is None
         else {"degrees": outcome.turn.degrees, "inliers_at_0_90_180_270": outcome.turn.inliers},
+        "prealignment": None if outcome.prealignment is None else prealignment_json(outcome),
+    }
+
+
+def prealignment_json(outcome: PairOutcome) -> dict:
+    """The global pre-alignment's hypotheses, the matchings tried and the choice."""
+    found = outcome.prealignment
+    return {
+        "note": found.note(),
+        "global_only": found.global_only,
+        "chosen": found.chosen,
+        "seconds": round(found.seconds, 4),
+        "hypotheses": [
+            {
+                "matrix": h.matrix.tolist(),
+                "score": h.score,
+                "angle_deg": h.angle_deg,
+                "scale": h.scale,
+            }
+            for h in found.hypotheses
+        ],
+        "candidates": [
+            {
+                "label": c.label,
+                "inliers": c.geometry.num_inliers,
+                "chance_inliers": c.chance_inliers,
+                "agreement_px": None if c.agreement_px == float("inf") else c.agreement_px,
+                "verified": c.verified,
+            }
+            for c in found.candidates
+        ],
     }
 
 

@@ -18,24 +18,14 @@ from .geometry import (
     Geometry,
     fundamental_from_essential,
     rectify_pair,
-    stretch,
 )
 from .imageio import LoadedImage
+from .prealign import Prealignment, register
 from .prepare import as_rgb
+from .reliability import beats_chance, squash_ratio
 from .rotation import TurnChoice, match_maybe_turned
 from .settings import MatchSettings
 from .types import Matches
-
-# A fit is trusted only with clearly more inliers than the same fit finds on the matches
-# paired at random. The factor was chosen on fresh synthetic pairs: at 2x
-# bench/reliability_calibration.py flags 76 of 79 wrong and 5 of 149 right homographies
-# (ELoFTR-tiny and SIFT, with and without cross-modal stimulus). On the evaluation sets
-# afterwards (eval's pairs.csv, right = within 10 px) it flags 40 of 52 wrong and 0 of 29
-# right ELoFTR-tiny fits, 184 of 188 wrong and 3 of 23 right SIFT, ORB and AKAZE fits.
-RELIABLE_FACTOR = 2.0
-# A planar fit stretching image 0 more unevenly than this (at its centre) is flagged; true
-# transforms of the development data stay below 1.6 (SRIF 1.0, Oxford graf 1.6).
-MAX_STRETCH = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,6 +40,7 @@ class PairOutcome:
     match_seconds: float
     estimate_seconds: float
     turn: TurnChoice | None = None  # the quarter-turn search's choice, when one ran
+    prealignment: Prealignment | None = None  # the global pre-alignment's record, when one ran
 
     @property
     def matcher(self) -> str:
@@ -70,6 +61,11 @@ class PairOutcome:
     @property
     def nonrigid(self) -> bool:
         return self.settings.nonrigid
+
+    @property
+    def global_only(self) -> bool:
+        """The transform is the global alignment's, with no local matches behind it."""
+        return self.prealignment is not None and self.geometry.success and not len(self.matches)
 
     @cached_property
     def registration(self) -> NonRigid | None:
@@ -131,20 +127,28 @@ def match_pair(
     progress: Progress | None = None,
 ) -> PairOutcome:
     """Match two loaded images with ``matcher`` (built for ``settings.matcher``, with its
-    run-time options) as ``settings`` say, and fit ``settings.estimator``;
-    ``progress(fraction, stage)`` hears from matchers that report their stages."""
+    run-time options) after the pre-alignment ``settings`` ask for, and fit
+    ``settings.estimator``; ``progress(fraction, stage)`` hears from matchers that report
+    their stages."""
     start = time.perf_counter()
-    matches, turn = match_maybe_turned(
-        matcher,
-        image0.rgb,
-        image1.rgb,
-        settings.estimator,
-        settings.prealign == "quarter-turns",
-        settings.K0,
-        settings.K1,
-        progress,
-    )
-    return _fitted(image0, image1, settings, matches, time.perf_counter() - start, turn)
+    turn = prealignment = None
+    if settings.prealign == "global":
+        matches, prealignment = register(
+            matcher, image0.rgb, image1.rgb, settings.estimator, settings.K0, settings.K1, progress
+        )
+    else:
+        matches, turn = match_maybe_turned(
+            matcher,
+            image0.rgb,
+            image1.rgb,
+            settings.estimator,
+            settings.prealign == "quarter-turns",
+            settings.K0,
+            settings.K1,
+            progress,
+        )
+    seconds = time.perf_counter() - start
+    return _fitted(image0, image1, settings, matches, seconds, turn, prealignment)
 
 
 def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
@@ -164,21 +168,31 @@ def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
         outcome.matches,
         outcome.match_seconds,
         outcome.turn,
+        outcome.prealignment,
     )
 
 
-def _fitted(image0, image1, settings, matches, match_seconds, turn) -> PairOutcome:
+def _fitted(image0, image1, settings, matches, match_seconds, turn, prealignment):
     start = time.perf_counter()
-    geometry = settings.estimator.fit(
-        matches.kpts0, matches.kpts1, matches.confidence, settings.K0, settings.K1
-    )
+    estimator = settings.estimator
+    if prealignment is not None and prealignment.global_only and estimator.model in PLANAR_MODELS:
+        # the global similarity is the answer; no match supports it
+        geometry = Geometry(
+            estimator.model, prealignment.hypotheses[0].matrix, np.zeros(0, bool), True
+        )
+    else:
+        geometry = estimator.fit(
+            matches.kpts0, matches.kpts1, matches.confidence, settings.K0, settings.K1
+        )
     seconds = time.perf_counter() - start
-    return PairOutcome(image0, image1, settings, matches, geometry, match_seconds, seconds, turn)
+    return PairOutcome(
+        image0, image1, settings, matches, geometry, match_seconds, seconds, turn, prealignment
+    )
 
 
 def chance_warning(geometry: Geometry, chance_inliers: int) -> str | None:
     """The warning for a fit with too few inliers for chance to be ruled out, or None."""
-    if geometry.num_inliers >= RELIABLE_FACTOR * chance_inliers:
+    if beats_chance(geometry, chance_inliers):
         return None
     return (
         f"{geometry.num_inliers} inliers, not clearly more than the {chance_inliers} the same "
@@ -195,13 +209,12 @@ def reliability_warning(outcome: PairOutcome) -> str | None:
     warning = chance_warning(geometry, outcome.chance_inliers)
     if warning:
         return warning
-    if geometry.model in PLANAR_MODELS:
-        ratio = stretch(geometry.matrix, (outcome.image0.width / 2, outcome.image0.height / 2))
-        if ratio > MAX_STRETCH:
-            return (
-                f"The {geometry.model} stretches image 0 {ratio:.1f} times more in one "
-                "direction than in the other, as a wrong fit does: treat it as unreliable."
-            )
+    ratio = squash_ratio(geometry, outcome.image0.size)
+    if ratio is not None:
+        return (
+            f"The {geometry.model} stretches image 0 {ratio:.1f} times more in one "
+            "direction than in the other, as a wrong fit does: treat it as unreliable."
+        )
     return None
 
 
@@ -212,7 +225,11 @@ def summary_line(outcome: PairOutcome) -> str:
         if geometry.success
         else f"no {geometry.model}: {geometry.reason}"
     )
+    if outcome.global_only:
+        fit = f"global alignment only, no local matches ({geometry.model} from its similarity)"
     turn = f"; {turn_note(outcome.turn)}" if outcome.turn else ""
+    if outcome.prealignment:
+        turn += f"; {outcome.prealignment.note()}"
     return (
         f"{len(outcome.matches)} matches ({outcome.matcher}, "
         f"{outcome.match_seconds:.2f} s per pair), "

@@ -19,9 +19,10 @@ import numpy as np
 from .geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from .registry import DEFAULT_MATCHER, get_info
 
-# How image 0 is brought near image 1 before matching: not at all, or matched at four
-# quarter turns keeping the turn whose fit has the most inliers (``rotation``).
-PREALIGNMENTS = ("none", "quarter-turns")
+# How image 0 is brought near image 1 before matching: by the learning-free global alignment
+# with verification (``prealign``), not at all, or matched at four quarter turns keeping the
+# turn whose fit has the most inliers (``rotation``).
+PREALIGNMENTS = ("global", "none", "quarter-turns")
 SETTINGS_VERSION = 1  # of the dict ``to_dict`` writes
 
 
@@ -52,7 +53,7 @@ class MatchSettings:
     matcher: str = DEFAULT_MATCHER
     matcher_options: Mapping[str, Any] = field(default_factory=dict)
     estimator: EstimatorOptions = field(default_factory=EstimatorOptions)
-    prealign: str = "none"
+    prealign: str = "global"
     nonrigid: bool = False
     K0: np.ndarray | None = None
     K1: np.ndarray | None = None

@@ -83,7 +83,14 @@ def info_markdown(outcome: PairOutcome) -> str:
     ]
     if outcome.turn:
         lines.append(f"Rotation search: {pipeline.turn_note(outcome.turn)}")
-    if geometry.success:
+    if outcome.prealignment:
+        lines.append(f"Pre-alignment: {outcome.prealignment.note()}")
+    if outcome.global_only:
+        lines.append(
+            "**Global alignment only, no local matches**: the warp and fusion show the "
+            "similarity the global alignment found; no match supports it."
+        )
+    elif geometry.success:
         lines.append(
             f"**{geometry.num_inliers} inliers** of the {geometry.model} fit "
             f"({outcome.options.method}, {outcome.options.threshold:g} px) in "

@@ -97,7 +97,7 @@ def test_suggestions_warn_when_chance_explains_the_fit(opened):
     session, store, _ = opened
     message = session.suggest(store, create_matcher("sift"), MatchSettings("sift"))
     assert message.endswith("accept or reject S1.") and session.suggestions
-    scrambled = session.suggest(store, ScrambledSift(), MatchSettings("sift"))
+    scrambled = session.suggest(store, ScrambledSift(), MatchSettings("sift", prealign="none"))
     assert "paired at random: treat this transform as unreliable" in scrambled
 
 

@@ -33,7 +33,7 @@ def test_rotation_search_finds_a_turned_image(app_url, tmp_path):
         turned,
         matcher="eloftr-tiny",
         resize_max=640,
-        rotation_search=True,
+        prealign="quarter-turns",
     )
     assert transform["rotation_search"]["degrees"] == 90 and not transform["warning"]
     assert "image 0 turned 90° matched best" in info
@@ -152,9 +152,9 @@ def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
     assert summary.read_text().count("project/birl") == 2
 
     *_, files, note = client.predict(
-        "birl", ["eloftr-tiny"], "affine", True, api_name="/evaluate_project"
+        "birl", ["eloftr-tiny"], "affine", "quarter-turns", api_name="/evaluate_project"
     )
-    assert "four quarter turns" in note
+    assert "pre-alignment: quarter-turns" in note
     pairs = next(Path(f) for f in files if Path(f).name == "pairs.csv")
     turns = [row["rotation_deg"] for row in csv.DictReader(pairs.open())]
     assert len(turns) == 2 and set(turns) <= {"0", "90", "180", "270"}

@@ -93,7 +93,7 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
 
 
 def test_example_gallery_and_a_bad_upload(page, tmp_path):
-    page.get_by_text("Landmarks: BIRL artificial image, affine").click()
+    page.get_by_text("Shapes with landmarks: BIRL synthetic image, affine").click()
     page.locator("#preview1 img").first.wait_for()
     page.locator("#match").click()
     wait_for_info(page, r"\d+ inliers of the affine fit")
@@ -105,15 +105,17 @@ def test_example_gallery_and_a_bad_upload(page, tmp_path):
     page.screenshot(path=str(SCREENSHOTS / "bad_upload.png"), full_page=True)
 
 
-def test_unknown_orientation_finds_a_turned_image(page, tmp_path):
+def test_the_default_pre_alignment_registers_a_turned_image(page, tmp_path):
     path0, path1, _ = write_pair(tmp_path, 640, 480)
     turned = tmp_path / "turned.png"
     Image.fromarray(np.rot90(np.array(Image.open(path1)), 3)).save(turned)
     page.locator("#file0 input[type=file]").set_input_files(str(path0))
     page.locator("#file1 input[type=file]").set_input_files(str(turned))
     page.locator("#preview1 img").first.wait_for()
-    page.locator("#rotation_search input").check()
+    page.locator("#match").click()
+    wait_for_info(page, r"agrees with the global alignment")
+    page.locator("#warped img").first.wait_for()
+    page.screenshot(path=str(SCREENSHOTS / "prealign_global.png"), full_page=True)
+    page.locator("#prealign").get_by_text("Quarter turns of image 0").click()
     page.locator("#match").click()
     wait_for_info(page, r"image 0 turned 270° matched best")
-    page.locator("#warped img").first.wait_for()
-    page.screenshot(path=str(SCREENSHOTS / "rotation_search.png"), full_page=True)

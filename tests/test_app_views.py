@@ -32,7 +32,7 @@ def test_info_reports_counts_and_warns_on_fits_chance_explains(tmp_path):
         outcome.image0,
         outcome.image1,
         create_matcher("sift", max_matches=5),
-        MatchSettings("sift", {"max_matches": 5}),
+        MatchSettings("sift", {"max_matches": 5}, prealign="none"),
     )
     assert "paired at random: treat this transform as unreliable" in views.info_markdown(few)
     shuffled = np.random.default_rng(0).permutation(len(outcome.matches))
@@ -82,7 +82,7 @@ def test_certainty_view_only_for_dense_matchers(tmp_path):
     sparse = outcome_for(tmp_path)
     assert views.certainty_view(sparse) is None
     dense = match_pair(
-        sparse.image0, sparse.image1, DenseStub(), MatchSettings("sift")
+        sparse.image0, sparse.image1, DenseStub(), MatchSettings("sift", prealign="none")
     )
     heat = views.certainty_view(dense)
     assert heat.shape[1] == 400 and heat.shape[0] == 300 + 40  # overlay + colour bar

@@ -28,12 +28,12 @@ def test_every_example_file_has_provenance():
 
 
 def test_quick_start_pair_is_registered_by_the_default_matcher():
-    image0 = load_image(EXAMPLES / "histology_moving.jpg")
-    image1 = load_image(EXAMPLES / "histology_reference.jpg")
+    image0 = load_image(EXAMPLES / "birl_shapes_moving.jpg")
+    image1 = load_image(EXAMPLES / "birl_shapes_reference.jpg")
     matches = create_matcher("sift").match(image0.rgb, image1.rgb)
     fit = EstimatorOptions("affine").fit(matches.kpts0, matches.kpts1, matches.confidence)
-    landmarks0 = read_anhir(EXAMPLES / "histology_moving.csv")
-    landmarks1 = read_anhir(EXAMPLES / "histology_reference.csv")
+    landmarks0 = read_anhir(EXAMPLES / "birl_shapes_moving.csv")
+    landmarks1 = read_anhir(EXAMPLES / "birl_shapes_reference.csv")
     error = landmark_error(fit.matrix, landmarks0, landmarks1)
     assert fit.success and error < 5.0, f"landmark error {error:.1f} px"
 

@@ -30,7 +30,7 @@ def test_shipped_files_are_small_and_complete():
 
 
 def _warped_example():
-    image0 = load_image(ASSET.parent / "examples" / "histology_reference.jpg").rgb
+    image0 = load_image(ASSET.parent / "examples" / "birl_shapes_reference.jpg").rgb
     height, width = image0.shape[:2]
     angle = np.radians(12.0)
     H = np.array(

@@ -10,6 +10,7 @@ from matchers import create_matcher, load_image
 from matchers.geometry import EstimatorOptions
 from matchers.metrics import corner_error, exact_auc, success_rates
 from matchers.prepare import to_grey
+from matchers.settings import MatchSettings
 
 pytestmark = pytest.mark.data
 
@@ -71,7 +72,6 @@ def test_sift_on_srif_optical_optical_matches_the_plain_baseline(data_dir):
 
 def test_sift_fails_on_optical_map_as_in_the_paper(data_dir):
     dataset = discover(data_dir / "multimodal/srif/Optical-Map")[0].select(list(range(1, 11)))
-    (summary,) = summarize(
-        evaluate(create_matcher("sift"), dataset_settings("sift", dataset), dataset)
-    )
+    plain = dataset_settings(MatchSettings("sift", prealign="none"), dataset)
+    (summary,) = summarize(evaluate(create_matcher("sift"), plain, dataset))
     assert summary.success[10] <= 0.1

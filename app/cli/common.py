@@ -12,7 +12,7 @@ import numpy as np
 
 from matchers.geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
-from matchers.settings import MatchSettings
+from matchers.settings import PREALIGNMENTS, MatchSettings
 
 ESTIMATOR = EstimatorOptions()  # the defaults of the fit options
 
@@ -60,10 +60,16 @@ def add_matcher_options(parser: argparse.ArgumentParser, multiple: bool) -> None
         help="any other matcher option, e.g. --set ratio=0.9 (see `list`)",
     )
     parser.add_argument(
+        "--prealign",
+        choices=PREALIGNMENTS,
+        help="before matching: the learning-free global alignment with verification "
+        "(global, the default), nothing (none), or image 0 at four quarter turns",
+    )
+    parser.add_argument(
         "--rotation-search",
         action="store_true",
-        help="also match image 0 turned by 90, 180 and 270 degrees and keep the turn whose "
-        "fit has the most inliers (unknown orientation; 4x the matching time)",
+        help="the same as --prealign quarter-turns: match image 0 turned by 0, 90, 180 and "
+        "270 degrees and keep the turn whose fit has the most inliers (4x the matching time)",
     )
 
 
@@ -107,7 +113,7 @@ def settings_from_args(args, matcher: str | None = None) -> MatchSettings:
         matcher or getattr(args, "matcher", None) or base.matcher,
         options,
         EstimatorOptions(**{**vars(base.estimator), **given}),
-        "quarter-turns" if args.rotation_search else base.prealign,
+        args.prealign or ("quarter-turns" if args.rotation_search else base.prealign),
         getattr(args, "nonrigid", False) or base.nonrigid,
         base.K0 if K0 is None else K0,
         base.K1 if K1 is None else K1,

@@ -1,0 +1,230 @@
+"""Registration in two stages: a global alignment, then matching on the pre-aligned pair,
+then a verification that picks the answer without ground truth.
+
+Stage 1 (``global_align``) proposes similarities from image 0 to image 1 over any rotation
+and a scale of 0.5-2. Stage 2 warps image 0 into image 1's frame under a hypothesis, runs the
+matcher there and maps the matches back to image 0's original pixels (``unwarp_matches``, the
+one place that does). Stage 3 keeps a candidate only when its fit beats chance
+(``reliability``), and trusts it at once when the fit also lands near the hypothesis it was
+matched under: two independent estimates that agree. The candidates are tried in the order
+"best hypothesis, then no pre-alignment, then the other hypotheses", and the search stops at
+the first trusted one, so a pair the global alignment gets right costs one matching.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import Matcher, Progress
+from .geometry import PLANAR_MODELS, EstimatorOptions, Geometry, warp_image, warp_points
+from .global_align import AlignmentHypothesis, global_alignment
+from .metrics import corner_error
+from .prepare import to_grey
+from .reliability import beats_chance, squash_ratio
+from .types import Matches
+
+HYPOTHESES = 3  # global hypotheses proposed; each is matched only while none is trusted
+AGREE_PX = 10.0  # a fit within this of its hypothesis (mean corner distance) agrees with it
+IDENTITY_PX = 2.0  # a hypothesis this close to the identity is matched as the plain pair
+# When no matching verifies, the best hypothesis is shown ("global alignment only") if it is
+# confident: its score at least CONFIDENT_SCORE and CONFIDENT_RATIO times the runner-up's.
+# On the validation pairs, right alignments score 0.18-0.64 with a ratio of at least 1.25;
+# image 0 of one pair against image 1 of another scores 0.07-0.25 with a median ratio of 1.08.
+CONFIDENT_SCORE = 0.15
+CONFIDENT_RATIO = 1.2
+
+
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    """One matching of the pair.
+
+    Attributes:
+        label: what was matched, in words.
+        hypothesis: the similarity image 0 was warped by before matching (None: not warped).
+        matches: in original pixels of both images.
+        geometry: the fit of those matches.
+        chance_inliers: inliers of the same fit on the matches paired at random.
+        agreement_px: mean corner distance between the fit and the hypothesis (inf when
+            there is none or the fit failed).
+        squashed: the fit stretches image 0 unevenly, as wrong fits do.
+    """
+
+    label: str
+    hypothesis: AlignmentHypothesis | None
+    matches: Matches
+    geometry: Geometry
+    chance_inliers: int
+    agreement_px: float
+    squashed: bool
+
+    @property
+    def verified(self) -> bool:
+        """The fit beats chance and does not squash image 0."""
+        return (
+            self.geometry.success
+            and self.geometry.num_inliers > 0
+            and beats_chance(self.geometry, self.chance_inliers)
+            and not self.squashed
+        )
+
+    @property
+    def trusted(self) -> bool:
+        return self.verified and self.agreement_px <= AGREE_PX
+
+
+@dataclass(frozen=True, eq=False)
+class Prealignment:
+    """What the two-stage registration did and why.
+
+    Attributes:
+        hypotheses: stage 1's proposals, best first.
+        candidates: the matchings run, in order.
+        chosen: index of the candidate whose matches are kept: the verified one, else the
+            plain pair's (None with ``global_only``).
+        global_only: no matching verified but the best hypothesis is confident: its
+            similarity is the answer, with no local matches.
+        seconds: stage 1's time.
+    """
+
+    hypotheses: tuple[AlignmentHypothesis, ...]
+    candidates: tuple[Candidate, ...]
+    chosen: int | None
+    global_only: bool
+    seconds: float
+
+    def note(self) -> str:
+        """Which candidate won and why, in one sentence."""
+        if self.global_only:
+            best = self.hypotheses[0]
+            return (
+                f"global alignment only, no local matches: rotation {best.angle_deg:.1f}°, "
+                f"scale {best.scale:.2f} (orientation score {best.score:.2f}); no matching "
+                "beat chance"
+            )
+        chosen = self.candidates[self.chosen]
+        if not chosen.verified:
+            return (
+                "no matching beat chance and the global alignment is not confident (the "
+                "matches shown are those without pre-alignment): try another matcher, a "
+                "higher matching resolution, or place a few landmarks in the Annotate tab"
+            )
+        why = (
+            f"its fit agrees with the global alignment within {chosen.agreement_px:.1f} px"
+            if chosen.trusted
+            else "its fit beats chance with the most inliers"
+        )
+        tried = len(self.candidates)
+        return f"matched {chosen.label}: {why} ({tried} matching{'s' * (tried > 1)} tried)"
+
+
+def confident_alignment(hypotheses: tuple[AlignmentHypothesis, ...]) -> bool:
+    """Whether the best hypothesis stands out: scored well and clearly above the second."""
+    if not hypotheses or hypotheses[0].score < CONFIDENT_SCORE:
+        return False
+    runner_up = hypotheses[1].score if len(hypotheses) > 1 else 0.0
+    return hypotheses[0].score >= CONFIDENT_RATIO * max(runner_up, 0.0)
+
+
+def unwarp_matches(matches: Matches, H_0to1: np.ndarray, size0: tuple[int, int]) -> Matches:
+    """Matches found on image 0 warped by ``H_0to1`` -> matches in image 0's original pixels,
+    those falling outside image 0 dropped (a dense warp does not survive the mapping)."""
+    kpts0 = warp_points(matches.kpts0, np.linalg.inv(H_0to1))
+    width, height = size0
+    inside = (
+        (kpts0[:, 0] >= -0.5)
+        & (kpts0[:, 0] <= width - 0.5)
+        & (kpts0[:, 1] >= -0.5)
+        & (kpts0[:, 1] <= height - 0.5)
+    )
+    return Matches(kpts0[inside], matches.kpts1[inside], matches.confidence[inside])
+
+
+def _order(hypotheses, size0):
+    """Hypotheses to match, in order: the best, the plain pair (None), the others; a
+    hypothesis near the identity stands in for the plain pair."""
+    identity = np.eye(3)
+    near = [corner_error(h.matrix, identity, *size0) <= IDENTITY_PX for h in hypotheses]
+    if hypotheses and near[0]:
+        return [None, *(h for h, n in zip(hypotheses[1:], near[1:], strict=True) if not n)]
+    rest = [h for h, n in zip(hypotheses[1:], near[1:], strict=True) if not n]
+    return [*hypotheses[:1], None, *rest]
+
+
+def register(
+    matcher: Matcher,
+    image0: np.ndarray,
+    image1: np.ndarray,
+    estimator: EstimatorOptions,
+    K0: np.ndarray | None = None,
+    K1: np.ndarray | None = None,
+    progress: Progress | None = None,
+) -> tuple[Matches, Prealignment]:
+    """The two-stage registration of (H0, W0[, 3]) uint8 image 0 (moving) onto image 1
+    (fixed): the kept matches in original pixels and what was done."""
+    size0, size1 = (image0.shape[1], image0.shape[0]), (image1.shape[1], image1.shape[0])
+    start = time.perf_counter()
+    grey0, grey1 = (to_grey(image).astype(np.float32) / 255.0 for image in (image0, image1))
+    hypotheses = tuple(global_alignment(grey0, grey1, HYPOTHESES))
+    seconds = time.perf_counter() - start
+    order = _order(hypotheses, size0)
+    candidates: list[Candidate] = []
+    for index, hypothesis in enumerate(order):
+
+        def report(fraction, stage, index=index):
+            progress((index + fraction) / len(order), stage)
+
+        candidate = _match(
+            matcher,
+            image0,
+            image1,
+            hypothesis,
+            estimator,
+            K0,
+            K1,
+            size0,
+            size1,
+            report if progress else None,
+        )
+        candidates.append(candidate)
+        if candidate.trusted or (hypothesis is None and candidate.verified):
+            break
+    verified = [i for i, c in enumerate(candidates) if c.verified]
+    if verified:
+        chosen = max(
+            verified, key=lambda i: (candidates[i].trusted, candidates[i].geometry.num_inliers)
+        )
+        found = Prealignment(hypotheses, tuple(candidates), chosen, False, seconds)
+        return candidates[chosen].matches, found
+    confident = confident_alignment(hypotheses) and estimator.model in PLANAR_MODELS
+    plain = next((i for i, h in enumerate(order) if h is None), None)
+    found = Prealignment(
+        hypotheses, tuple(candidates), None if confident else plain, confident, seconds
+    )
+    if confident:
+        return Matches.empty(), found
+    return candidates[plain].matches, found
+
+
+def _match(matcher, image0, image1, hypothesis, estimator, K0, K1, size0, size1, progress):
+    if hypothesis is None:
+        matches = matcher.match(image0, image1, progress)
+        label = "without pre-alignment"
+    else:
+        warped = warp_image(image0, hypothesis.matrix, size1)
+        matches = unwarp_matches(matcher.match(warped, image1, progress), hypothesis.matrix, size0)
+        label = (
+            f"after the global alignment (rotation {hypothesis.angle_deg:.1f}°, "
+            f"scale {hypothesis.scale:.2f})"
+        )
+    geometry = estimator.fit(matches.kpts0, matches.kpts1, matches.confidence, K0, K1)
+    chance = (
+        estimator.chance_inliers(matches.kpts0, matches.kpts1, K0, K1) if geometry.success else 0
+    )
+    squashed = squash_ratio(geometry, size0) is not None
+    agreement = float("inf")
+    if hypothesis is not None and geometry.success and geometry.model in PLANAR_MODELS:
+        agreement = corner_error(geometry.matrix, hypothesis.matrix, *size0)
+    return Candidate(label, hypothesis, matches, geometry, chance, agreement, squashed)

@@ -1,0 +1,120 @@
+"""The two-stage registration: global alignment, matching on the pre-aligned pair, and the
+verification that picks the answer."""
+
+import dataclasses
+import io
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from helpers import textured_image
+from PIL import Image
+
+from matchers import Matches, create_matcher, load_image, views
+from matchers import prealign as prealign_module
+from matchers.base import Matcher
+from matchers.geometry import EstimatorOptions, warp_image, warp_points
+from matchers.global_align import AlignmentHypothesis
+from matchers.metrics import corner_error
+from matchers.pipeline import match_pair
+from matchers.prealign import unwarp_matches
+from matchers.settings import MatchSettings
+
+FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "reference"
+
+
+def similarity(angle_deg, scale, tx, ty):
+    angle = np.radians(angle_deg)
+    c, s = scale * np.cos(angle), scale * np.sin(angle)
+    return np.array([[c, -s, tx], [s, c, ty], [0, 0, 1.0]])
+
+
+def loaded(image, name):
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return load_image(buffer.getvalue(), name=name)
+
+
+def turned_pair(angle_deg=120.0, scale=1.1, modality=True):
+    """A textured image 0 and image 1 = image 0 under a large similarity, its grey levels
+    inverted (another modality); returns the loaded pair and H_0to1."""
+    image0 = textured_image(300, 400, seed=3)
+    centre = np.array([[1, 0, -200], [0, 1, -150], [0, 0, 1.0]])
+    H = np.linalg.inv(centre) @ similarity(angle_deg, scale, 0, 0) @ centre
+    image1 = warp_image(image0, H, (400, 300))
+    if modality:
+        image1 = 255 - image1
+    return loaded(image0, "a.png"), loaded(image1, "b.png"), H
+
+
+def test_unwarp_matches_maps_back_and_drops_what_falls_outside():
+    H = similarity(30, 1.5, 40, -10)
+    points0 = np.array([[10.0, 20.0], [99.0, 49.0], [150.0, 20.0]])  # the last is outside
+    found = Matches(warp_points(points0, H), np.zeros((3, 2)), np.ones(3))
+    back = unwarp_matches(found, H, (100, 50))
+    np.testing.assert_allclose(back.kpts0, points0[:2], atol=1e-4)
+    assert len(back) == 2
+
+
+def test_a_large_rotation_registers_where_the_plain_matcher_fails():
+    image0, image1, H = turned_pair()
+    matcher = create_matcher("eloftr-tiny")
+    plain = match_pair(image0, image1, matcher, MatchSettings(prealign="none"))
+    staged = match_pair(image0, image1, matcher, MatchSettings())
+    error = corner_error(staged.geometry.matrix, H, image0.width, image0.height)
+    plain_error = corner_error(plain.geometry.matrix, H, image0.width, image0.height)
+    print(f"corner error: plain {plain_error:.1f} px, two-stage {error:.1f} px")
+    assert error < 3.0 < plain_error
+    chosen = staged.prealignment.candidates[staged.prealignment.chosen]
+    assert chosen.hypothesis is not None and chosen.trusted
+    assert "agrees with the global alignment" in views.info_markdown(staged)
+
+
+def identity_hypothesis(grey0, grey1, k):
+    """Stage 1 finding the identity, not confidently (so that an unverified matching of the
+    random-weight fixture model is kept, not replaced by the global alignment)."""
+    return [AlignmentHypothesis(np.eye(3), 0.0, 0.0, 1.0)]
+
+
+@pytest.mark.parametrize("matcher", ["sift", "matchanything-eloftr"])
+def test_an_identity_hypothesis_gives_the_plain_matchers_result(monkeypatch, tmp_path, matcher):
+    if matcher == "matchanything-eloftr":
+        if not (FIXTURE / "eloftr_random.ckpt").exists():
+            pytest.skip("reference fixtures absent")
+        built = create_matcher(matcher, weights=str(FIXTURE / "eloftr_random.ckpt"))
+    else:
+        built = create_matcher(matcher)
+    monkeypatch.setattr(prealign_module, "global_alignment", identity_hypothesis)
+    image0, image1, _ = turned_pair(angle_deg=8.0, scale=1.0, modality=False)
+    settings = MatchSettings(matcher, estimator=EstimatorOptions("homography"))
+    plain = match_pair(image0, image1, built, dataclasses.replace(settings, prealign="none"))
+    staged = match_pair(image0, image1, built, settings)
+    np.testing.assert_array_equal(staged.matches.kpts0, plain.matches.kpts0)
+    np.testing.assert_array_equal(staged.matches.kpts1, plain.matches.kpts1)
+    np.testing.assert_array_equal(staged.geometry.matrix, plain.geometry.matrix)
+
+
+class NoMatches(Matcher):
+    def _match(self, image0, image1):
+        return Matches.empty()
+
+
+def test_global_alignment_only_when_no_matching_verifies():
+    image0, image1, H = turned_pair(angle_deg=-70.0, scale=0.9)
+    outcome = match_pair(image0, image1, NoMatches(), MatchSettings("sift"))
+    assert outcome.global_only and len(outcome.matches) == 0
+    assert corner_error(outcome.geometry.matrix, H, image0.width, image0.height) < 5.0
+    assert "Global alignment only, no local matches" in views.info_markdown(outcome)
+    assert views.warped_view(outcome) is not None
+
+
+def test_nothing_confident_says_what_to_try():
+    rng = np.random.default_rng(0)
+    noise0 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
+    noise1 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
+    outcome = match_pair(
+        loaded(noise0, "n0.png"), loaded(noise1, "n1.png"), NoMatches(), MatchSettings("sift")
+    )
+    assert not outcome.global_only and outcome.prealignment.chosen is not None
+    assert "try another matcher" in outcome.prealignment.note()
