@@ -1,9 +1,9 @@
 """End-to-end time of one pair through the pair pipeline: the matcher alone against the
 two-stage registration (global alignment, matching on the pre-aligned pair, verification).
 
-Both images are resized to 640x480 first; timed is ``match_pair`` (image loading excluded),
-the best and the median of ``--runs`` runs, with ``--threads`` torch threads. The figure
-to read is the two-stage time and how many matchings it ran.
+Both images are resized to fit 640x480 first (aspect kept); timed is ``match_pair`` (image
+loading excluded), the best and the median of ``--runs`` runs, with ``--threads`` torch
+threads. The figure to read is the two-stage time and how many matchings it ran.
 
     python bench/registration.py [IMG0 IMG1] [--matcher eloftr-tiny] [--runs 7] [--threads 2]
 """
@@ -27,7 +27,9 @@ def resized(path: Path):
     from matchers.imageio import load_image
 
     buffer = io.BytesIO()
-    Image.open(path).convert("RGB").resize(SIZE, Image.LANCZOS).save(buffer, format="PNG")
+    image = Image.open(path).convert("RGB")
+    image.thumbnail(SIZE, Image.LANCZOS)
+    image.save(buffer, format="PNG")
     return load_image(buffer.getvalue(), name=path.name)
 
 
@@ -51,7 +53,8 @@ def main() -> None:
     image0, image1 = (resized(p) for p in paths)
     matcher = create_matcher(args.matcher)
     print(
-        f"{paths[0].name} -> {paths[1].name} at {SIZE[0]}x{SIZE[1]}, {args.matcher}, "
+        f"{paths[0].name} {image0.width}x{image0.height} -> {paths[1].name} "
+        f"{image1.width}x{image1.height}, {args.matcher}, "
         f"{args.threads} threads, {args.runs} runs"
     )
     print(f"{'pipeline':28s} {'best s':>7s} {'median s':>9s} {'matchings':>9s} {'inliers':>8s}")
