@@ -42,8 +42,13 @@ def _pair_canvas(image0: np.ndarray, image1: np.ndarray, kpts0, kpts1):
     return canvas, np.stack([place0(kpts0), place1(kpts1)], axis=1)
 
 
-def write_recording(result: TrackResult, path: Path, max_pairs: int = 200) -> Path:
-    """Log ``result`` to an .rrd file at ``path`` (at most ``max_pairs`` raw pairs)."""
+RECORDING = "tracks.rrd"  # the recording's file name in a run's folder
+
+
+def write_recording(result: TrackResult, folder: Path, max_pairs: int = 200) -> Path:
+    """Log ``result`` to ``folder``/``RECORDING`` (at most ``max_pairs`` raw pairs); a
+    ``TrackJob.recorder``."""
+    path = folder / RECORDING
     import rerun as rr
     import rerun.blueprint as rrb
 

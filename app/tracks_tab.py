@@ -11,10 +11,11 @@ import gradio as gr
 
 from matchers.reconstruction import intrinsics_from_fov
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
+from pretrain.jobs import TrackJob
 from pretrain.scene_inputs import sequence_scene
 from pretrain.tracks import TrackConfig
 
-from .tracks_job import TrackJob
+from .tracks_rerun import RECORDING, write_recording
 from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
 from .viewers import RerunWebViewer, SceneViewer
 
@@ -74,13 +75,14 @@ def add_tracks_tab(scratch: str, host: str) -> None:
             config=config,
             interval=int(interval),
             max_frames=int(max_frames) or None,
+            recorder=write_recording,
         )
         progress(0.0, desc="Reading frames")
         session.result, summary = job.run(lambda fraction, text: progress(fraction, desc=text))
         progress(0.97, desc="Starting the rerun viewer")
-        session.viewer = RerunWebViewer(session.folder / "tracks.rrd", host=host)
+        session.viewer = RerunWebViewer(session.folder / RECORDING, host=host)
         stats = json.loads((session.folder / "stats.json").read_text())
-        files = [str(session.folder / name) for name in ("tracks.rrd", "pairs.npz", "stats.json")]
+        files = [str(session.folder / name) for name in (RECORDING, "pairs.npz", "stats.json")]
         frame = (
             f'<iframe src="{session.viewer.url}" style="width:100%;height:720px;border:0" '
             f'title="rerun viewer"></iframe>'

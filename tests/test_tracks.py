@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from helpers import textured_image
 
-from app.tracks_job import TrackJob, run_jobs
+from app.tracks_rerun import write_recording
 from matchers import create_matcher
 from matchers.imageio import ImageLoadError
 from matchers.types import Matches
 from pretrain.accuracy import epipolar_errors, flow_errors, read_trajectory_log
+from pretrain.jobs import TrackJob, run_jobs
 from pretrain.output import read_pairs, write_outputs
 from pretrain.refine import refine_tracks
 from pretrain.scene_inputs import kitti_intrinsics, kitti_poses
@@ -155,7 +156,15 @@ def test_reads_folders_zips_and_videos_and_refuses_others(tmp_path):
 def test_pipeline_outputs_and_recording(tmp_path):
     synthetic_video(tmp_path)
     config = TrackConfig(next_frames=3, min_frame_gap=2, min_covisible=30, min_motion=10)
-    job = TrackJob(tmp_path, tmp_path / "out", "sift", {"max_keypoints": 1000}, config, interval=1)
+    job = TrackJob(
+        tmp_path,
+        tmp_path / "out",
+        "sift",
+        {"max_keypoints": 1000},
+        config,
+        interval=1,
+        recorder=write_recording,
+    )
     _, summary = job.run()
     assert "tracks" in summary
     stats = json.loads((tmp_path / "out/stats.json").read_text())
@@ -192,9 +201,7 @@ def two_sequence_jobs(tmp_path):
         (tmp_path / name).mkdir()
         synthetic_video(tmp_path / name, 4)
         jobs.append(
-            TrackJob(
-                tmp_path / name, tmp_path / "out" / name, "orb", {}, config, interval=1, rrd=False
-            )
+            TrackJob(tmp_path / name, tmp_path / "out" / name, "orb", {}, config, interval=1)
         )
     return jobs
 

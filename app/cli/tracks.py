@@ -7,9 +7,10 @@ import sys
 from pathlib import Path
 
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
+from pretrain.jobs import TrackJob, run_jobs
 from pretrain.tracks import TrackConfig
 
-from ..tracks_job import TrackJob
+from ..tracks_rerun import write_recording
 from .common import option
 
 TRACKS = TrackConfig()  # the defaults of the pipeline's settings
@@ -78,8 +79,6 @@ def add_parser(commands) -> None:
 
 
 def run(args) -> int:
-    from ..tracks_job import run_jobs
-
     config = TrackConfig(
         next_frames=args.next_frames,
         merge_window=args.merge_window,
@@ -97,7 +96,7 @@ def run(args) -> int:
             config=config,
             interval=args.interval,
             max_frames=args.max_frames,
-            rrd=not args.no_rrd,
+            recorder=None if args.no_rrd else write_recording,
         )
         for path in args.inputs
     ]

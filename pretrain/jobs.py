@@ -1,16 +1,21 @@
 """One tracks job per sequence, run here, in a pool of worker processes, or on a Ray
-cluster (the same job code; inputs and outputs must be on storage every node sees)."""
+cluster (the same job code; inputs and outputs must be on storage every node sees).
+
+A job may also write a recording of its stages: the interface that starts it passes the
+writer (``recorder``, a module-level function, so that workers can unpickle it)."""
 
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from matchers.registry import create_matcher
-from pretrain.output import write_outputs
-from pretrain.tracks import TrackConfig, TrackResult, build_tracks
-from pretrain.video import read_frames
+
+from .output import write_outputs
+from .tracks import TrackConfig, TrackResult, build_tracks
+from .video import read_frames
 
 
 @dataclass(frozen=True)
@@ -24,20 +29,18 @@ class TrackJob:
     config: TrackConfig = TrackConfig()
     interval: int = 4
     max_frames: int | None = None
-    rrd: bool = True
+    recorder: Callable[[TrackResult, Path], Path] | None = None  # (result, folder) -> file
 
     def run(self, progress=None) -> tuple[TrackResult, str]:
-        """Build the tracks, write pairs.npz, stats.json and tracks.rrd; the result and a
-        summary line."""
+        """Build the tracks, write pairs.npz, stats.json and the recording (``recorder``);
+        the result and a summary line."""
         frames = read_frames(self.source, self.interval, self.max_frames)
         result = build_tracks(
             frames, create_matcher(self.matcher, **self.matcher_options), self.config, progress
         )
         written = list(write_outputs(result, self.out))
-        if self.rrd:
-            from .tracks_rerun import write_recording
-
-            written.append(write_recording(result, self.out / "tracks.rrd"))
+        if self.recorder is not None:
+            written.append(self.recorder(result, self.out))
         stats = result.stats()
         summary = (
             f"{self.source.name}: {stats['frames']} frames, {stats['tracks']} tracks "
