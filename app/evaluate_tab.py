@@ -14,9 +14,9 @@ from evaluation.report import write_reports
 from evaluation.runner import dataset_settings, evaluate, summarize
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
-from matchers.settings import MatchSettings
+from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 
-from .ui_common import PREALIGN_DEFAULT, matcher_label, prealign_radio, user_errors
+from .ui_common import matcher_label, prealign_radio, user_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -47,7 +47,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             return gr.Dropdown(choices=store.projects())
 
     @user_errors
-    def on_evaluate(name, matchers, model, prealign=PREALIGN_DEFAULT, progress=gr.Progress()):
+    def on_evaluate(name, matchers, model, prealign=DEFAULT_PREALIGN, progress=gr.Progress()):
         if not name:
             raise gr.Error("Pick a project.")
         if not matchers:
@@ -62,9 +62,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             progress(finished / steps, desc=f"{result.matcher}: {result.pair}")
 
         for matcher_name in matchers:
-            settings = dataset_settings(
-                MatchSettings(matcher_name, prealign=prealign), dataset
-            )
+            settings = dataset_settings(MatchSettings(matcher_name, prealign=prealign), dataset)
             results += evaluate(cache.get(matcher_name), settings, dataset, on_pair=done)
         summaries = summarize(results)
         folder = Path(tempfile.mkdtemp(dir=scratch))
@@ -72,8 +70,7 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
         headers, rows = summary_rows(summaries)
         note = (
             f"{len(dataset.pairs)} pairs of **{name}** scored with the {model} model "
-            f"({dataset.protocol} protocol)"
-            + f", pre-alignment: {prealign}."
+            f"({dataset.protocol} protocol), pre-alignment: {prealign}."
         )
         return (
             pd.DataFrame(rows, columns=headers),

@@ -24,10 +24,9 @@ from matchers.prealign import HYPOTHESES
 from matchers.reconstruction import intrinsics_for, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.rotation import TURNS
-from matchers.settings import MatchSettings
+from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 
 from .ui_common import (
-    PREALIGN_DEFAULT,
     close_resource,
     fov_slider,
     matcher_label,
@@ -73,14 +72,14 @@ def ui_settings(
     prealign: str,
 ) -> MatchSettings:
     """The settings the Match tab's widgets describe (None: the matcher's default)."""
-    options = {
-        "resize_max": None if resize_max is None else int(resize_max),
-        "match_threshold": None if match_threshold is None else float(match_threshold),
-        "max_matches": None if max_matches is None else int(max_matches) or None,
-    }
+    options = {"max_matches": int(max_matches or 0) or None}  # 0 or None: all
+    if resize_max is not None:
+        options["resize_max"] = int(resize_max)
+    if match_threshold is not None:
+        options["match_threshold"] = float(match_threshold)
     return MatchSettings(
         matcher,
-        {k: v for k, v in options.items() if v is not None or k == "max_matches"},
+        options,
         EstimatorOptions(model, method, float(threshold)),
         prealign,
         bool(nonrigid),
@@ -140,7 +139,7 @@ class MatchHandlers:
         method: str = ESTIMATOR.method,
         threshold: float = ESTIMATOR.threshold,
         nonrigid: bool = False,
-        prealign: str = PREALIGN_DEFAULT,
+        prealign: str = DEFAULT_PREALIGN,
         inliers_only: bool = False,
         fusion_mode: str = "blend",
         alpha: float = 0.5,

@@ -10,11 +10,10 @@ import gradio as gr
 
 from matchers.imageio import ImageLoadError
 from matchers.reconstruction import DEFAULT_FOV_DEG
-from matchers.settings import MatchSettings
+from matchers.settings import DEFAULT_PREALIGN
 from matchers.weights import WeightsError
 
 log = logging.getLogger(__name__)
-PREALIGN_DEFAULT = MatchSettings.__dataclass_fields__["prealign"].default
 
 
 def user_errors(handler):
@@ -61,7 +60,7 @@ PREALIGN_CHOICES = [
 def prealign_radio(elem_id: str) -> gr.Radio:
     """How image 0 is brought near image 1 before matching (``MatchSettings.prealign``)."""
     return gr.Radio(
-        PREALIGN_CHOICES, value=PREALIGN_DEFAULT, label="Pre-alignment", elem_id=elem_id
+        PREALIGN_CHOICES, value=DEFAULT_PREALIGN, label="Pre-alignment", elem_id=elem_id
     )
 
 

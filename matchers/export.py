@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import zipfile
 from pathlib import Path
 
@@ -126,7 +127,7 @@ def prealignment_json(outcome: PairOutcome) -> dict:
                 "label": c.label,
                 "inliers": c.geometry.num_inliers,
                 "chance_inliers": c.chance_inliers,
-                "agreement_px": None if c.agreement_px == float("inf") else c.agreement_px,
+                "agreement_px": c.agreement_px if math.isfinite(c.agreement_px) else None,
                 "verified": c.verified,
             }
             for c in found.candidates

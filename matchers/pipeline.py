@@ -65,7 +65,8 @@ class PairOutcome:
     @property
     def global_only(self) -> bool:
         """The transform is the global alignment's, with no local matches behind it."""
-        return self.prealignment is not None and self.geometry.success and not len(self.matches)
+        found = self.prealignment
+        return found is not None and found.global_only and self.geometry.success
 
     @cached_property
     def registration(self) -> NonRigid | None:

@@ -23,6 +23,7 @@ from .registry import DEFAULT_MATCHER, get_info
 # with verification (``prealign``), not at all, or matched at four quarter turns keeping the
 # turn whose fit has the most inliers (``rotation``).
 PREALIGNMENTS = ("global", "none", "quarter-turns")
+DEFAULT_PREALIGN = "global"
 SETTINGS_VERSION = 1  # of the dict ``to_dict`` writes
 
 
@@ -53,7 +54,7 @@ class MatchSettings:
     matcher: str = DEFAULT_MATCHER
     matcher_options: Mapping[str, Any] = field(default_factory=dict)
     estimator: EstimatorOptions = field(default_factory=EstimatorOptions)
-    prealign: str = "global"
+    prealign: str = DEFAULT_PREALIGN
     nonrigid: bool = False
     K0: np.ndarray | None = None
     K1: np.ndarray | None = None
