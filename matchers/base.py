@@ -40,6 +40,8 @@ class Matcher(ABC):
     # Options read when the model is built (weights, architecture); every other option is
     # read at match time and may change with ``configured`` without reloading anything.
     BUILD_KEYS: ClassVar[frozenset[str]] = frozenset()
+    # Where the model runs (a ``torch.device`` for matchers with a network; see ``devices``).
+    device: Any = "cpu"
 
     def __init__(self, **overrides: Any):
         self.conf = merge_conf(self.DEFAULT_CONF, overrides)

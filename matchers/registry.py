@@ -176,11 +176,13 @@ class MatcherCache:
     Run-time options (resolution, thresholds, caps) never reload a model: ``get`` returns
     the loaded matcher ``configured`` with them. A model loads once per key, outside the
     cache's lock (one future per key), so a slow load blocks only the requests that wait for
-    that same model. ``loads`` counts the models built.
+    that same model. ``loads`` counts the models built. ``device`` is where matchers with a
+    network run unless a request names one; the resolved device is part of the key.
     """
 
-    def __init__(self, capacity: int = 3):
+    def __init__(self, capacity: int = 3, device: str | None = None):
         self.capacity = capacity
+        self.device = device
         self.loads = 0
         self._lock = threading.Lock()
         self._items: OrderedDict[tuple, Future] = OrderedDict()
@@ -189,6 +191,11 @@ class MatcherCache:
         info = get_info(name)
         build_keys = info.matcher_class().BUILD_KEYS
         build = {k: v for k, v in options.items() if k in build_keys}
+        if "device" in build_keys:  # keyed on where it runs, "auto" resolved
+            from .devices import resolve_device
+
+            named = build.get("device") or self.device or info.default_conf()["device"]
+            build["device"] = str(resolve_device(named))
         run_time = {k: v for k, v in options.items() if k not in build_keys}
         key = (name, tuple(sorted((k, repr(v)) for k, v in build.items())))
         with self._lock:
@@ -212,7 +219,15 @@ class MatcherCache:
 
     def _evict(self) -> None:
         """Drop the least recently used finished entries beyond ``capacity`` (their models
-        are freed once no request holds them)."""
+        are freed once no request holds them; cached GPU memory is handed back)."""
         finished = [key for key, future in self._items.items() if future.done()]
+        devices = set()
         for key in finished[: max(len(self._items) - self.capacity, 0)]:
-            del self._items[key]
+            dropped = self._items.pop(key)
+            if dropped.exception() is None:
+                devices.add(str(dropped.result().device))
+            del dropped  # no reference left here when the memory is handed back
+        if devices - {"cpu"}:
+            from .devices import release_memory
+
+            release_memory(devices)

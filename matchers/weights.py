@@ -1,4 +1,5 @@
-"""Finding and loading checkpoints: never downloaded, always loaded safely and strictly.
+"""Finding and loading checkpoints: never downloaded implicitly, always loaded safely and
+strictly (``hub`` downloads them on request).
 
 A checkpoint is found by explicit path, then an environment variable, then the
 cache folder (``$MATCHANYTHING_CACHE`` or ``~/.cache/matchanything``). It is read
@@ -24,6 +25,12 @@ class WeightsError(RuntimeError):
     """A checkpoint is missing, unreadable or does not fit the model; the message says why."""
 
 
+def cache_folder() -> Path:
+    """``$MATCHANYTHING_CACHE`` or ``~/.cache/matchanything``: where checkpoints are looked up
+    last and where downloads go."""
+    return Path(os.environ.get("MATCHANYTHING_CACHE") or Path.home() / ".cache" / "matchanything")
+
+
 @dataclass(frozen=True)
 class WeightsSpec:
     """Where a model's checkpoint comes from.
@@ -32,15 +39,18 @@ class WeightsSpec:
         filename: the official file name, looked up in the cache folder.
         env_var: environment variable that may hold a path to it.
         published: where users can get it (printed when it is missing).
+        alternatives: other names looked up in the cache folder after ``filename`` (the
+            files ``matchanything weights download`` writes from other sources).
     """
 
     filename: str
     env_var: str
     published: str
+    alternatives: tuple[str, ...] = ()
 
-    def cache_path(self) -> Path:
-        root = os.environ.get("MATCHANYTHING_CACHE") or Path.home() / ".cache" / "matchanything"
-        return Path(root) / self.filename
+    def cache_path(self, name: str | None = None) -> Path:
+        """Where the cache folder keeps ``name`` (default: the official file name)."""
+        return cache_folder() / (name or self.filename)
 
     def locate(self, explicit: str | Path | None = None) -> Path:
         """The checkpoint path (explicit, environment, cache), or a WeightsError saying
@@ -56,9 +66,10 @@ class WeightsSpec:
             if not path.is_file():
                 raise WeightsError(f"${self.env_var} points to {path}, which does not exist.")
             return path
+        for name in (self.filename, *self.alternatives):
+            if self.cache_path(name).is_file():
+                return self.cache_path(name)
         path = self.cache_path()
-        if path.is_file():
-            return path
         raise WeightsError(
             f"{self.filename} not found. Get it from {self.published}, then either put it at "
             f"{path}, set ${self.env_var} to its path, or pass its path explicitly."
@@ -179,11 +190,6 @@ def load_strict(
     module.load_state_dict(
         {k: v.to(expected[k].dtype) for k, v in renamed.items()}, strict=True, assign=assign
     )
-
-
-def strip_prefix(prefix: str) -> Callable[[str], str]:
-    """A renaming that drops one leading ``prefix`` when present."""
-    return lambda key: key[len(prefix) :] if key.startswith(prefix) else key
 
 
 def convert_checkpoint(source: Path, target: Path, trust_pickle: bool = False) -> int:

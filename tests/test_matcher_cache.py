@@ -6,7 +6,7 @@ import threading
 import pytest
 from helpers import write_pair
 
-from app.match_tab import MatchHandlers
+from app.match_handlers import MatchHandlers
 from matchers import registry
 from matchers.registry import MatcherCache
 from matchers.weights import WeightsError

@@ -9,9 +9,20 @@ import sys
 from matchers.imageio import ImageLoadError
 from matchers.weights import WeightsError
 
-from . import convert, evaluate, listing, match, project, serve, tracks, train, view3d
+from . import (
+    convert,
+    evaluate,
+    listing,
+    match,
+    project,
+    serve,
+    tracks,
+    train,
+    view3d,
+    weights,
+)
 
-COMMANDS = (match, evaluate, serve, view3d, tracks, convert, project, train, listing)
+COMMANDS = (match, evaluate, serve, view3d, tracks, convert, project, train, listing, weights)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from matchers.devices import DEVICES, DeviceError, resolve_device
 from matchers.geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
 from matchers.settings import PREALIGNMENTS, MatchSettings
@@ -71,6 +72,29 @@ def add_matcher_options(parser: argparse.ArgumentParser, multiple: bool) -> None
         help="the same as --prealign quarter-turns: match image 0 turned by 0, 90, 180 and "
         "270 degrees and keep the turn whose fit has the most inliers (4x the matching time)",
     )
+
+
+def add_device_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--device",
+        choices=DEVICES,
+        default="auto",
+        help="where networks run: auto (CUDA, then MPS, then CPU; the default), cpu, cuda, mps",
+    )
+
+
+def resolved_device(args) -> str:
+    """The device ``--device`` names, resolved; a missing one ends the command with a
+    one-line message."""
+    try:
+        return str(resolve_device(args.device))
+    except DeviceError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
+def device_options(matcher: str, device: str) -> dict:
+    """``{"device": device}`` for a matcher with a network, else nothing."""
+    return {"device": device} if "device" in REGISTRY[matcher].matcher_class().BUILD_KEYS else {}
 
 
 def add_estimator_options(parser: argparse.ArgumentParser, model_help: str) -> None:

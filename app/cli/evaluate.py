@@ -9,7 +9,14 @@ from pathlib import Path
 from annotate.store import DEFAULT_DATABASE
 from matchers.registry import DEFAULT_MATCHER, create_matcher
 
-from .common import add_estimator_options, add_matcher_options, settings_from_args
+from .common import (
+    add_device_option,
+    add_estimator_options,
+    add_matcher_options,
+    device_options,
+    resolved_device,
+    settings_from_args,
+)
 
 
 def add_parser(commands) -> None:
@@ -29,6 +36,7 @@ def add_parser(commands) -> None:
         "--db", type=Path, default=DEFAULT_DATABASE, help="the annotation database (--project)"
     )
     add_matcher_options(evaluate, multiple=True)
+    add_device_option(evaluate)
     add_estimator_options(evaluate, "default: the dataset's")
     evaluate.add_argument("--pairs", help="1-based pair positions, e.g. 1-10 (default: all)")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of synthetic warps (Harvard)")
@@ -48,6 +56,7 @@ def run(args) -> int:
     from evaluation.report import REPORT_FILES, format_table, write_reports
     from evaluation.runner import dataset_settings, evaluate, summarize
 
+    device = resolved_device(args)
     positions = parse_positions(args.pairs)
     datasets = [d for path in args.datasets for d in discover(path, args.seed)]
     if args.project:
@@ -71,7 +80,7 @@ def run(args) -> int:
     results = []
     for name in args.matcher or [DEFAULT_MATCHER]:
         settings = settings_from_args(args, matcher=name)
-        matcher = create_matcher(name, **settings.matcher_options)
+        matcher = create_matcher(name, **settings.matcher_options, **device_options(name, device))
         for dataset in datasets:
             with tqdm(
                 total=len(dataset.pairs),

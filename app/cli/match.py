@@ -10,10 +10,13 @@ from matchers.registry import REGISTRY, create_matcher
 
 from .common import (
     ESTIMATOR,
+    add_device_option,
     add_estimator_options,
     add_matcher_options,
+    device_options,
     intrinsics,
     progress_bar,
+    resolved_device,
     settings_from_args,
 )
 
@@ -30,6 +33,7 @@ def add_parser(commands) -> None:
         help="settings.json of an export: replay its settings (options given here win)",
     )
     add_matcher_options(match, multiple=False)
+    add_device_option(match)
     add_estimator_options(match, f"default {ESTIMATOR.model}")
     match.add_argument(
         "--nonrigid", action="store_true", help="B-spline deformation on top of the affine"
@@ -55,6 +59,7 @@ def run(args) -> int:
     from matchers.pipeline import match_pair, reliability_warning, summary_line
 
     settings = settings_from_args(args)
+    device = resolved_device(args)
     image0 = load_image(args.image0, max_pixels=args.max_pixels)
     image1 = load_image(args.image1, max_pixels=args.max_pixels)
     print(
@@ -62,7 +67,9 @@ def run(args) -> int:
         f"{image0.original.dtype}); image 1: {image1.name} {image1.width}x{image1.height} "
         f"({image1.format}, {image1.original.dtype})"
     )
-    matcher = create_matcher(settings.matcher, **settings.matcher_options)
+    matcher = create_matcher(
+        settings.matcher, **settings.matcher_options, **device_options(settings.matcher, device)
+    )
     info = REGISTRY[settings.matcher]
     expected = f" (about {info.cpu_seconds:.0f} s per pair on a CPU)" if info.cpu_seconds else ""
     print(f"matching with {info.display_name}{expected} ...", flush=True)

@@ -11,7 +11,7 @@ from pretrain.jobs import TrackJob, run_jobs
 from pretrain.tracks import TrackConfig
 
 from ..tracks_rerun import write_recording
-from .common import option
+from .common import add_device_option, device_options, option, resolved_device
 
 TRACKS = TrackConfig()  # the defaults of the pipeline's settings
 
@@ -67,6 +67,7 @@ def add_parser(commands) -> None:
     tracks.add_argument(
         "--min-motion", type=float, default=TRACKS.min_motion, help="P: mean motion in pixels"
     )
+    add_device_option(tracks)
     tracks.add_argument("--workers", type=int, default=1, help="sequences processed in parallel")
     tracks.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     tracks.add_argument(
@@ -79,6 +80,7 @@ def add_parser(commands) -> None:
 
 
 def run(args) -> int:
+    device = device_options(args.matcher, resolved_device(args))
     config = TrackConfig(
         next_frames=args.next_frames,
         merge_window=args.merge_window,
@@ -92,7 +94,7 @@ def run(args) -> int:
             source=path,
             out=args.out / path.stem if len(args.inputs) > 1 else args.out,
             matcher=args.matcher,
-            matcher_options=dict(args.set),
+            matcher_options={**dict(args.set), **device},
             config=config,
             interval=args.interval,
             max_frames=args.max_frames,

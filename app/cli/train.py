@@ -5,6 +5,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from matchers.devices import DEVICES
+
+from .common import resolved_device
+
 
 def add_parser(commands) -> None:
     trainer = commands.add_parser(
@@ -14,8 +18,12 @@ def add_parser(commands) -> None:
     trainer.add_argument("--out", type=Path, required=True, help="run folder")
     trainer.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     trainer.add_argument("--steps", type=int, help="override optim.steps")
-    trainer.add_argument("--device", help="override run.device (cpu, cuda, cuda:1)")
     trainer.add_argument("--threads", type=int, default=1, help="CPU threads for torch")
+    trainer.add_argument(
+        "--device",
+        choices=DEVICES,
+        help="override run.device: auto (CUDA, then MPS, then CPU), cpu, cuda, mps",
+    )
     trainer.set_defaults(run=run)
 
 
@@ -31,7 +39,7 @@ def run(args) -> int:
     if args.steps is not None:
         overrides["optim"] = {"steps": args.steps}
     if args.device:
-        overrides["run"] = {"device": args.device}
+        overrides["run"] = {"device": resolved_device(args)}
     config = load_config(args.config, overrides)
     every = config.run.log_every
     with tqdm(total=config.optim.steps, desc="train", file=sys.stderr, leave=False) as bar:

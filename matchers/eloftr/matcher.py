@@ -10,9 +10,11 @@ import numpy as np
 import torch
 
 from ..base import COMMON_CONF, Matcher
+from ..devices import autocast, resolve_device
 from ..prepare import resize_to, target_size, to_grey
 from ..types import Matches
-from ..weights import WeightsSpec, load_strict, read_state_dict, strip_prefix
+from ..weights import WeightsSpec, load_strict, read_state_dict
+from .checkpoint import checkpoint_name
 from .network import OFFICIAL_OFFSET, ELoFTR
 
 DEFAULT_CONF: dict[str, Any] = {
@@ -22,6 +24,8 @@ DEFAULT_CONF: dict[str, Any] = {
     "mutual": False,  # mutual-nearest check on the coarse matrix (MatchAnything: off)
     "fuse_repvgg": True,  # fold RepVGG branches into single convolutions at load time
     "bf16": False,  # bfloat16 autocast (faster on CPUs with native bf16, less precise: bench/)
+    "device": "cpu",  # where the model runs: cpu, cuda, mps or auto (CUDA, then MPS, then CPU)
+    "amp": True,  # float16 autocast on CUDA, as the official code runs on a GPU (False: fp32)
     "weights": None,  # explicit checkpoint path (else $MATCHANYTHING_ELOFTR_WEIGHTS, cache)
     "model": None,  # architecture overrides on top of the checkpoint's stored conf (or MODEL_CONF)
 }
@@ -36,6 +40,11 @@ CONF_METADATA_KEY = "eloftr_conf"
 WEIGHTS = WeightsSpec(
     filename="matchanything_eloftr.ckpt",
     env_var="MATCHANYTHING_ELOFTR_WEIGHTS",
+    # `matchanything weights download` names: the state-dict mirror, the transformers release
+    alternatives=(
+        "matchanything_eloftr.safetensors",
+        "matchanything_eloftr_transformers.safetensors",
+    ),
     published=(
         "the MatchAnything release (weights.zip linked from the README of "
         "github.com/zju3dv/MatchAnything, file weights/matchanything_eloftr.ckpt; also used by "
@@ -60,24 +69,31 @@ def build_model(
     weights: str | None = None, fuse: bool = True, model_conf: dict | None = None
 ) -> ELoFTR:
     """The network with a checkpoint (located via ``WEIGHTS``) loaded strictly: the
-    official one, or one of ours whose architecture is stored in it, updated by
-    ``model_conf``."""
+    official one (Lightning, plain or transformers layout), or one of ours whose
+    architecture is stored in it, updated by ``model_conf``."""
     path = WEIGHTS.locate(weights)
     model = ELoFTR({**stored_conf(path), **(model_conf or {})})
-    load_strict(model, read_state_dict(path), strip_prefix("matcher."), path.name)
+    load_strict(model, read_state_dict(path), checkpoint_name, path.name)
     model.eval()
     return model.fuse() if fuse else model
+
+
+def check_weights(path) -> None:
+    """Load ``path`` strictly into the network it describes; a WeightsError if it does not fit."""
+    build_model(path, fuse=False)
 
 
 class ELoFTRMatcher(Matcher):
     """MatchAnything-ELoFTR behind the common interface (weights needed)."""
 
     DEFAULT_CONF = DEFAULT_CONF
-    BUILD_KEYS = frozenset({"weights", "fuse_repvgg", "model"})
+    BUILD_KEYS = frozenset({"weights", "fuse_repvgg", "model", "device"})
 
     def __init__(self, **overrides: Any):
         super().__init__(**overrides)
-        self.model = build_model(self.conf["weights"], self.conf["fuse_repvgg"], self.conf["model"])
+        self.device = resolve_device(self.conf["device"])
+        model = build_model(self.conf["weights"], self.conf["fuse_repvgg"], self.conf["model"])
+        self.model = model.to(self.device)
 
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         """Resize to ``resize_max`` (up or down), pad to multiples of 32 with masks, run the
@@ -85,7 +101,7 @@ class ELoFTRMatcher(Matcher):
         prepared = [self._prepare(image) for image in (image0, image1)]
         with (
             torch.inference_mode(),
-            torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
+            autocast(self.device, self.conf["amp"], self.conf["bf16"]),
         ):
             out = self.model(
                 prepared[0][0],
@@ -110,10 +126,12 @@ class ELoFTRMatcher(Matcher):
         resized = resize_to(grey, target_size(width, height, self.conf["resize_max"], upscale=True))
         h, w = resized.image.shape
         padded_h, padded_w = -(-h // 32) * 32, -(-w // 32) * 32
-        tensor = torch.zeros(1, 1, padded_h, padded_w)
+        tensor = torch.zeros(1, 1, padded_h, padded_w, device=self.device)
         tensor[0, 0, :h, :w] = torch.from_numpy(resized.image.astype(np.float32) / 255.0)
         mask = None
         if (padded_h, padded_w) != (h, w):
-            mask = torch.zeros(1, padded_h // 8, padded_w // 8, dtype=torch.bool)
+            mask = torch.zeros(
+                1, padded_h // 8, padded_w // 8, dtype=torch.bool, device=self.device
+            )
             mask[0, : -(-h // 8), : -(-w // 8)] = True
         return tensor, mask, resized

@@ -194,24 +194,20 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
     best = inner.argmax(dim=1)
     left, right = torch.div(best, cells, rounding_mode="floor"), best % cells
     half = (window - 1) / 2  # 3.5: cell-relative offset of the official convention
-    grid = torch.stack(
-        [
-            torch.arange(cells) % window,
-            torch.div(torch.arange(cells), window, rounding_mode="floor"),
-        ],
-        1,
-    )
-    grid = grid.to(win0.device).float() - half
+    index = torch.arange(cells, device=win0.device)
+    grid = torch.stack([index % window, torch.div(index, window, rounding_mode="floor")], 1)
+    grid = grid.float() - half
     stage1_0 = coarse["mkpts0_c"] + grid[left]
     stage1_1 = coarse["mkpts1_c"] + grid[right]
 
-    chosen = win0[torch.arange(m), left, split:]  # (M, slice)
+    matches = torch.arange(m, device=win0.device)
+    chosen = win0[matches, left, split:]  # (M, slice)
     logits = torch.einsum("mc,mrc->mr", chosen, win1[..., split:]) / math.sqrt(conf["fine_slice"])
     logits = logits.reshape(m, ring, ring)
     steps = torch.tensor([-1, 0, 1], device=win0.device)
     rows = torch.div(right, window, rounding_mode="floor")[:, None] + steps  # may be -1: wraps
     cols = (right % window)[:, None] + steps
-    block = logits[torch.arange(m)[:, None, None], rows[:, :, None] % ring, cols[:, None, :] % ring]
+    block = logits[matches[:, None, None], rows[:, :, None] % ring, cols[:, None, :] % ring]
     weights = (block.reshape(m, 9) / conf["regress_temperature"]).softmax(dim=1).reshape(m, 3, 3)
     offset = torch.stack(
         [(weights.sum(dim=1) * steps).sum(dim=1), (weights.sum(dim=2) * steps).sum(dim=1)], dim=1

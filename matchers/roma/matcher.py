@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from ..base import COMMON_CONF, Matcher, Progress
+from ..devices import autocast, resolve_device
 from ..prepare import as_rgb, resize_longest_edge
 from ..types import Matches
 from ..weights import WeightsBundle, WeightsSpec, load_strict, read_state_dict
@@ -25,7 +26,9 @@ DEFAULT_CONF: dict[str, Any] = {
     "num_samples": 5000,  # matches drawn from the dense warp (MatchAnything: 5000)
     "sample_threshold": 0.05,  # certainties above it count as 1 when drawing candidates
     "seed": 0,  # of the sampling's draws, so a pair always gives the same matches (None: fresh)
-    "bf16": False,  # bfloat16 autocast on CPU (faster on AMX CPUs, slightly different output)
+    "bf16": False,  # bfloat16 autocast (faster on AMX CPUs, slightly different output)
+    "device": "cpu",  # where the network runs: cpu, cuda, mps or auto (CUDA, then MPS, then CPU)
+    "amp": True,  # float16 autocast on CUDA, as MatchAnything's RoMa runs on a GPU (False: fp32)
     "weights": None,  # path of matchanything_roma.ckpt (else $MATCHANYTHING_ROMA_WEIGHTS, cache)
     "dinov2_weights": None,  # path of dinov2_vitl14_pretrain.pth (else $..._DINOV2_WEIGHTS, cache)
     "network": None,  # overrides of the network's size (``NETWORK_CONF``), for small test models
@@ -37,6 +40,7 @@ WEIGHTS = WeightsBundle(
         WeightsSpec(
             filename="matchanything_roma.ckpt",
             env_var="MATCHANYTHING_ROMA_WEIGHTS",
+            alternatives=("matchanything_roma.safetensors",),  # the hub mirror's download
             published=(
                 "the MatchAnything release (weights.zip linked from the README of "
                 "github.com/zju3dv/MatchAnything, file weights/matchanything_roma.ckpt; also "
@@ -76,18 +80,35 @@ def build_network(
     checkpoint, backbone = WEIGHTS.locate([weights, dinov2_weights])
     with torch.device("meta"):
         network = RomaNetwork(conf)
-    load_strict(
-        network.trained_modules(),
-        read_state_dict(checkpoint),
-        checkpoint_name,
-        checkpoint.name,
-        assign=True,
-    )
-    load_strict(
-        network.dinov2, read_state_dict(backbone), lambda key: key, backbone.name, assign=True
-    )
+    _load_checkpoint(network, checkpoint)
+    _load_dinov2(network, backbone)
     network.eval()
     return network.fuse() if fuse else network
+
+
+def _load_checkpoint(network: RomaNetwork, path) -> None:
+    load_strict(
+        network.trained_modules(), read_state_dict(path), checkpoint_name, path.name, assign=True
+    )
+
+
+def _load_dinov2(network: RomaNetwork, path) -> None:
+    load_strict(network.dinov2, read_state_dict(path), lambda key: key, path.name, assign=True)
+
+
+def check_checkpoint(path, conf: dict | None = None) -> None:
+    """Load ``path`` strictly as the ROMA checkpoint (without DINOv2); a WeightsError if it
+    does not fit."""
+    with torch.device("meta"):
+        network = RomaNetwork(conf)
+    _load_checkpoint(network, path)
+
+
+def check_dinov2(path, conf: dict | None = None) -> None:
+    """Load ``path`` strictly as the DINOv2 backbone; a WeightsError if it does not fit."""
+    with torch.device("meta"):
+        network = RomaNetwork(conf)
+    _load_dinov2(network, path)
 
 
 def to_original_pixels(normalised: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -104,13 +125,15 @@ class RomaMatcher(Matcher):
     (1.0 above ``sample_threshold``)."""
 
     DEFAULT_CONF = DEFAULT_CONF
-    BUILD_KEYS = frozenset({"weights", "dinov2_weights", "network"})
+    BUILD_KEYS = frozenset({"weights", "dinov2_weights", "network", "device"})
 
     def __init__(self, **overrides: Any):
         super().__init__(**overrides)
-        self.network = build_network(
+        self.device = resolve_device(self.conf["device"])
+        network = build_network(
             self.conf["weights"], self.conf["dinov2_weights"], self.conf["network"]
         )
+        self.network = network.to(self.device)
 
     def _match(self, image0: np.ndarray, image1: np.ndarray) -> Matches:
         return self._match_reporting(image0, image1, lambda fraction, stage: None)
@@ -122,14 +145,18 @@ class RomaMatcher(Matcher):
             resize_longest_edge(np.ascontiguousarray(as_rgb(image)), self.conf["resize_max"]).image
             for image in (image0, image1)
         ]
-        tensors = [torch.from_numpy(c.astype(np.float32) / 255).permute(2, 0, 1) for c in copies]
+        tensors = [
+            torch.from_numpy(c.astype(np.float32) / 255).permute(2, 0, 1).to(self.device)
+            for c in copies
+        ]
         with (
             torch.inference_mode(),
-            torch.autocast("cpu", torch.bfloat16, enabled=self.conf["bf16"]),
+            autocast(self.device, self.conf["amp"], self.conf["bf16"]),
         ):
             out = self.network(*tensors, lambda f, stage: progress(0.95 * f, stage))
         progress(0.95, "sampling matches")
-        warp, certainty = out["warp"].float(), out["certainty"].float()
+        # Sampled on the CPU, so a seed draws the same matches whatever the device.
+        warp, certainty = out["warp"].float().cpu(), out["certainty"].float().cpu()
         seed = self.conf["seed"]
         generator = None if seed is None else torch.Generator().manual_seed(int(seed))
         index = threshold_balanced(
@@ -144,7 +171,7 @@ class RomaMatcher(Matcher):
             size = np.array([copy.shape[1], copy.shape[0]])
             keep &= (size / 2 * (coords + 1) <= size - 1).all(axis=1)
         shapes = [image.shape[:2] for image in (image0, image1)]
-        dense_warp, dense_certainty = self._dense(out["warp"], out["certainty"], shapes)
+        dense_warp, dense_certainty = self._dense(warp, certainty, shapes)
         progress(1.0, "done")
         return Matches(
             to_original_pixels(picked[keep, :2], shapes[0][1], shapes[0][0]),
