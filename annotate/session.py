@@ -194,7 +194,7 @@ class AnnotateSession:
         if outcome.global_only:
             self.suggestions = []
             return (
-                "No suggestions: no matching beat chance; the global alignment alone has no "
+                "No suggestions: no matching was kept; the global alignment alone has no "
                 "local matches to offer. Try another matcher or place a few landmarks."
             )
         if not geometry.success:

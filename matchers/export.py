@@ -129,6 +129,9 @@ def prealignment_json(outcome: PairOutcome) -> dict:
                 "chance_inliers": c.chance_inliers,
                 "agreement_px": c.agreement_px if math.isfinite(c.agreement_px) else None,
                 "verified": c.verified,
+                "rejection": c.rejection,
+                "warp_score": c.warp_score,
+                "reference_score": c.reference_score,
             }
             for c in found.candidates
         ],

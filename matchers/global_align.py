@@ -74,7 +74,7 @@ def _is_canvas(grey: np.ndarray) -> bool:
     return float(np.mean(ring <= BLACK)) >= CANVAS_FILL
 
 
-def _resize_matrix(factor_x: float, factor_y: float) -> np.ndarray:
+def resize_matrix(factor_x: float, factor_y: float) -> np.ndarray:
     """3x3 map from original to resized pixel centres."""
     return np.array(
         [[factor_x, 0, factor_x / 2 - 0.5], [0, factor_y, factor_y / 2 - 0.5], [0, 0, 1]]
@@ -95,7 +95,7 @@ def _tensor(grey: np.ndarray, factor: float, frame: bool):
     smooth = cv2.GaussianBlur(cv2.copyMakeBorder(small, *[pad] * 4, border, value=0), (0, 0), SIGMA)
     gx, gy = (cv2.Sobel(smooth, cv2.CV_32F, *order) for order in ((1, 0), (0, 1)))
     keep = slice(None) if frame else slice(pad, -pad)
-    D = _resize_matrix(size[0] / grey.shape[1], size[1] / grey.shape[0])
+    D = resize_matrix(size[0] / grey.shape[1], size[1] / grey.shape[0])
     D[:2, 2] += pad if frame else 0
     return np.dstack([gx * gx - gy * gy, 2 * gx * gy])[keep, keep], D
 
@@ -126,7 +126,7 @@ class _Level:
     def __init__(self, tensors, factor: float, margin: int | None):
         self.z0, self.z1 = (self._field(tensor, factor) for tensor, _ in tensors)
         self.D0, self.D1 = (
-            _resize_matrix(z.shape[1] / t.shape[1], z.shape[0] / t.shape[0]) @ D
+            resize_matrix(z.shape[1] / t.shape[1], z.shape[0] / t.shape[0]) @ D
             for z, (t, D) in zip((self.z0, self.z1), tensors, strict=True)
         )
         self.D0_inverse, self.D1_inverse = np.linalg.inv(self.D0), np.linalg.inv(self.D1)

@@ -6,15 +6,18 @@ and a scale of 0.5-2. Stage 2 warps image 0 into image 1's frame under a hypothe
 matcher there and maps the matches back to image 0's original pixels (``unwarp_matches``, the
 one place that does). Stage 3 keeps a candidate only when its fit beats chance
 (``reliability``), and trusts it at once when the fit also lands near the hypothesis it was
-matched under: two independent estimates that agree. The candidates are tried in the order
-"best hypothesis, then no pre-alignment, then the other hypotheses", and the search stops at
-the first trusted one, so a pair the global alignment gets right costs one matching.
+matched under: two independent estimates that agree. A planar fit must also line the images
+up about as well as the best hypothesis does (``warp_score``, the same modality-robust
+measure for both): a fit that beats chance by a few inliers on a wrong matching does not. The
+candidates are tried in the order "best hypothesis, then no pre-alignment, then the other
+hypotheses", and the search stops at the first trusted one, so a pair the global alignment
+gets right costs one matching.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,6 +28,7 @@ from .metrics import corner_error
 from .prepare import to_grey
 from .reliability import beats_chance, squash_ratio
 from .types import Matches
+from .warp_score import warp_score
 
 HYPOTHESES = 3  # global hypotheses proposed; each is matched only while none is trusted
 AGREE_PX = 10.0  # a fit within this of its hypothesis (mean corner distance) agrees with it
@@ -35,6 +39,11 @@ IDENTITY_PX = 2.0  # a hypothesis this close to the identity is matched as the p
 # image 0 of one pair against image 1 of another scores 0.07-0.25 with a median ratio of 1.08.
 CONFIDENT_SCORE = 0.15
 CONFIDENT_RATIO = 1.2
+# A planar fit whose warp scores more than this below the best hypothesis's lines the images
+# up worse than the global alignment. Chosen on the validation pairs (SRIF 41-60) and
+# synthetic visible/thermal pairs: right fits score within 0.03 of the hypothesis, wrong
+# ones that beat chance 0.1-0.3 below it.
+SCORE_MARGIN = 0.04
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,6 +59,8 @@ class Candidate:
         agreement_px: mean corner distance between the fit and the hypothesis (inf when
             there is none or the fit failed).
         squashed: the fit stretches image 0 unevenly, as wrong fits do.
+        warp_score: ``warp_score`` of the planar fit (None: no planar fit to score).
+        reference_score: the best hypothesis's ``warp_score`` (None: nothing to compare).
     """
 
     label: str
@@ -59,20 +70,49 @@ class Candidate:
     chance_inliers: int
     agreement_px: float
     squashed: bool
+    warp_score: float | None = None
+    reference_score: float | None = None
+
+    @property
+    def rejection(self) -> str | None:
+        """Why the fit is not kept, in words, or None when it is verified."""
+        if not self.geometry.success or self.geometry.num_inliers == 0:
+            return "no fit"
+        if not beats_chance(self.geometry, self.chance_inliers):
+            return f"{self.geometry.num_inliers} inliers, {self.chance_inliers} by chance"
+        if self.squashed:
+            return "its warp squashes image 0"
+        if (
+            self.agreement_px > AGREE_PX
+            and self.warp_score is not None
+            and self.reference_score is not None
+            and self.warp_score < self.reference_score - SCORE_MARGIN
+        ):
+            return (
+                f"its warp lines the images up worse than the global alignment (score "
+                f"{self.warp_score:.2f} against {self.reference_score:.2f})"
+            )
+        return None
 
     @property
     def verified(self) -> bool:
-        """The fit beats chance and does not squash image 0."""
-        return (
-            self.geometry.success
-            and self.geometry.num_inliers > 0
-            and beats_chance(self.geometry, self.chance_inliers)
-            and not self.squashed
-        )
+        """The fit beats chance, does not squash image 0, and agrees with its hypothesis or
+        lines the images up about as well as the best hypothesis."""
+        return self.rejection is None
 
     @property
     def trusted(self) -> bool:
-        return self.verified and self.agreement_px <= AGREE_PX
+        """Verified, and either near its hypothesis or lining the images up at least as
+        well as it (an affine or perspective pair that a similarity only approximates)."""
+        return self.verified and (self.agreement_px <= AGREE_PX or self.outscores_reference)
+
+    @property
+    def outscores_reference(self) -> bool:
+        return (
+            self.warp_score is not None
+            and self.reference_score is not None
+            and self.warp_score >= self.reference_score
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,22 +142,31 @@ class Prealignment:
             return (
                 f"global alignment only, no local matches: rotation {best.angle_deg:.1f}°, "
                 f"scale {best.scale:.2f} (orientation score {best.score:.2f}); no matching "
-                "beat chance"
+                f"was kept ({self._rejections()})"
             )
         chosen = self.candidates[self.chosen]
         if not chosen.verified:
             return (
-                "no matching beat chance and the global alignment is not confident (the "
+                "no matching was kept and the global alignment is not confident (the "
                 "matches shown are those without pre-alignment): try another matcher, a "
                 "higher matching resolution, or place a few landmarks in the Annotate tab"
             )
-        why = (
-            f"its fit agrees with the global alignment within {chosen.agreement_px:.1f} px"
-            if chosen.trusted
-            else "its fit beats chance with the most inliers"
-        )
+        if chosen.trusted and chosen.agreement_px <= AGREE_PX:
+            why = f"its fit agrees with the global alignment within {chosen.agreement_px:.1f} px"
+        elif chosen.trusted:
+            why = (
+                f"its fit lines the images up better than the global alignment (score "
+                f"{chosen.warp_score:.2f} against {chosen.reference_score:.2f})"
+            )
+        else:
+            why = "its fit beats chance with the most inliers"
+            if chosen.warp_score is not None and chosen.reference_score is not None:
+                why += " and lines the images up about as well as the global alignment"
         tried = len(self.candidates)
         return f"matched {chosen.label}: {why} ({tried} matching{'s' * (tried > 1)} tried)"
+
+    def _rejections(self) -> str:
+        return "; ".join(f"{c.label}: {c.rejection}" for c in self.candidates)
 
 
 def confident_alignment(hypotheses: tuple[AlignmentHypothesis, ...]) -> bool:
@@ -164,11 +213,13 @@ def register(
 ) -> tuple[Matches, Prealignment]:
     """The two-stage registration of (H0, W0[, 3]) uint8 image 0 (moving) onto image 1
     (fixed): the kept matches in original pixels and what was done."""
-    size0, size1 = (image0.shape[1], image0.shape[0]), (image1.shape[1], image1.shape[0])
+    size0 = (image0.shape[1], image0.shape[0])
     start = time.perf_counter()
     grey0, grey1 = (to_grey(image).astype(np.float32) / 255.0 for image in (image0, image1))
     hypotheses = tuple(global_alignment(grey0, grey1, HYPOTHESES))
     seconds = time.perf_counter() - start
+    planar = estimator.model in PLANAR_MODELS
+    reference = warp_score(grey0, grey1, hypotheses[0].matrix) if hypotheses and planar else None
     order = _order(hypotheses, size0)
     candidates: list[Candidate] = []
     for index, hypothesis in enumerate(order):
@@ -178,16 +229,15 @@ def register(
 
         candidate = _match(
             matcher,
-            image0,
-            image1,
+            (image0, image1),
             hypothesis,
             estimator,
-            K0,
-            K1,
-            size0,
-            size1,
+            (K0, K1),
             report if progress else None,
         )
+        if reference is not None and candidate.geometry.success:
+            fit_score = warp_score(grey0, grey1, candidate.geometry.matrix)
+            candidate = replace(candidate, warp_score=fit_score, reference_score=reference)
         candidates.append(candidate)
         if candidate.trusted or (hypothesis is None and candidate.verified):
             break
@@ -198,7 +248,7 @@ def register(
         )
         found = Prealignment(hypotheses, tuple(candidates), chosen, False, seconds)
         return candidates[chosen].matches, found
-    confident = confident_alignment(hypotheses) and estimator.model in PLANAR_MODELS
+    confident = confident_alignment(hypotheses) and planar
     plain = next((i for i, h in enumerate(order) if h is None), None)
     found = Prealignment(
         hypotheses, tuple(candidates), None if confident else plain, confident, seconds
@@ -208,7 +258,10 @@ def register(
     return candidates[plain].matches, found
 
 
-def _match(matcher, image0, image1, hypothesis, estimator, K0, K1, size0, size1, progress):
+def _match(matcher, images, hypothesis, estimator, cameras, progress):
+    image0, image1 = images
+    K0, K1 = cameras
+    size0, size1 = (image0.shape[1], image0.shape[0]), (image1.shape[1], image1.shape[0])
     if hypothesis is None:
         matches = matcher.match(image0, image1, progress)
         label = "without pre-alignment"

@@ -118,3 +118,24 @@ def test_nothing_confident_says_what_to_try():
     )
     assert not outcome.global_only and outcome.prealignment.chosen is not None
     assert "try another matcher" in outcome.prealignment.note()
+
+
+class ShiftedMatches(Matcher):
+    """A matcher that is consistently wrong: a grid of matches all shifted 40 px, which beats
+    chance by far."""
+
+    def _match(self, image0, image1):
+        xs, ys = np.meshgrid(np.arange(20, image0.shape[1] - 60, 20.0), np.arange(20, 280, 20.0))
+        kpts0 = np.stack([xs.ravel(), ys.ravel()], 1)
+        return Matches(kpts0, kpts0 + [40.0, 0.0], np.ones(len(kpts0)))
+
+
+def test_a_fit_that_beats_chance_but_misaligns_the_images_is_rejected():
+    image0, image1, H = turned_pair(angle_deg=-70.0, scale=0.9)
+    outcome = match_pair(image0, image1, ShiftedMatches(), MatchSettings("sift"))
+    found = outcome.prealignment
+    assert all(c.geometry.num_inliers > 3 * max(c.chance_inliers, 1) for c in found.candidates)
+    assert not any(c.verified for c in found.candidates)
+    assert all("lines the images up worse" in c.rejection for c in found.candidates)
+    assert outcome.global_only
+    assert corner_error(outcome.geometry.matrix, H, image0.width, image0.height) < 5.0
