@@ -4,7 +4,7 @@ annotation suggestions and the evaluation; knows nothing of any of them."""
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -41,6 +41,7 @@ class PairOutcome:
     estimate_seconds: float
     turn: TurnChoice | None = None  # the quarter-turn search's choice, when one ran
     prealignment: Prealignment | None = None  # the global pre-alignment's record, when one ran
+    device: str = "cpu"  # where the matcher ran
 
     @property
     def matcher(self) -> str:
@@ -149,7 +150,8 @@ def match_pair(
             progress,
         )
     seconds = time.perf_counter() - start
-    return _fitted(image0, image1, settings, matches, seconds, turn, prealignment)
+    outcome = _fitted(image0, image1, settings, matches, seconds, turn, prealignment)
+    return replace(outcome, device=str(matcher.device))
 
 
 def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
@@ -162,7 +164,7 @@ def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
         after.prealign,
     ):
         raise ValueError("the matcher or the pre-alignment changed: match the pair again")
-    return _fitted(
+    refitted = _fitted(
         outcome.image0,
         outcome.image1,
         settings,
@@ -171,6 +173,7 @@ def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
         outcome.turn,
         outcome.prealignment,
     )
+    return replace(refitted, device=outcome.device)
 
 
 def _fitted(image0, image1, settings, matches, match_seconds, turn, prealignment):
@@ -232,7 +235,7 @@ def summary_line(outcome: PairOutcome) -> str:
     if outcome.prealignment:
         turn += f"; {outcome.prealignment.note()}"
     return (
-        f"{len(outcome.matches)} matches ({outcome.matcher}, "
+        f"{len(outcome.matches)} matches ({outcome.matcher} on {outcome.device}, "
         f"{outcome.match_seconds:.2f} s per pair), "
         f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms){turn}"
     )

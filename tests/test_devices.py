@@ -3,6 +3,7 @@ models that create no tensor on a fixed device, and the cache keyed on the devic
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -146,3 +147,18 @@ def test_gpu_memory_is_handed_back_when_a_model_leaves_the_cache(monkeypatch):
     assert not released
     cache.get("eloftr-tiny", weights="b")  # evicts the first
     assert released == [{"cuda:0"}]
+
+
+def test_the_summary_names_the_device():
+    from matchers import create_matcher, load_image
+    from matchers.pipeline import match_pair, reestimate, summary_line
+    from matchers.settings import MatchSettings
+
+    buffer = io.BytesIO()
+    Image.fromarray(textured_image(200, 240, seed=1)).save(buffer, format="PNG")
+    images = [load_image(buffer.getvalue(), name=name) for name in ("a.png", "b.png")]
+    settings = MatchSettings("sift", prealign="none")
+    outcome = match_pair(*images, create_matcher("sift"), settings)
+    assert outcome.device == "cpu"
+    assert "(sift on cpu, " in summary_line(outcome)
+    assert reestimate(outcome, settings.with_estimator(model="homography")).device == "cpu"
