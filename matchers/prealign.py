@@ -33,8 +33,9 @@ from .warp_score import warp_score
 HYPOTHESES = 3  # global hypotheses proposed; each is matched only while none is trusted
 AGREE_PX = 10.0  # a fit within this of its hypothesis (mean corner distance) agrees with it
 IDENTITY_PX = 2.0  # a hypothesis this close to the identity is matched as the plain pair
-# When no matching verifies, the best hypothesis is shown ("global alignment only") if it is
-# confident: its score at least CONFIDENT_SCORE and CONFIDENT_RATIO times the runner-up's.
+# When no matching is kept, the best hypothesis is shown ("global alignment only"), called
+# confident when its score is at least CONFIDENT_SCORE and CONFIDENT_RATIO times the
+# runner-up's, else shown as a best guess.
 # On the validation pairs, right alignments score 0.18-0.64 with a ratio of at least 1.25;
 # image 0 of one pair against image 1 of another scores 0.07-0.25 with a median ratio of 1.08.
 CONFIDENT_SCORE = 0.15
@@ -124,9 +125,12 @@ class Prealignment:
         candidates: the matchings run, in order.
         chosen: index of the candidate whose matches are kept: the verified one, else the
             plain pair's (None with ``global_only``).
-        global_only: no matching verified but the best hypothesis is confident: its
-            similarity is the answer, with no local matches.
+        global_only: no matching was kept, and the model is planar: the best hypothesis's
+            similarity is the answer, with no local matches (on the validation pairs it
+            lands within 10 px four times in five where the plain pair's unkept fit does
+            almost never).
         seconds: stage 1's time.
+        confident: the best hypothesis stands out (``confident_alignment``).
     """
 
     hypotheses: tuple[AlignmentHypothesis, ...]
@@ -134,22 +138,34 @@ class Prealignment:
     chosen: int | None
     global_only: bool
     seconds: float
+    confident: bool = False
 
     def note(self) -> str:
         """Which candidate won and why, in one sentence."""
         if self.global_only:
             best = self.hypotheses[0]
+            found = (
+                f"rotation {best.angle_deg:.1f}°, scale {best.scale:.2f} (orientation score "
+                f"{best.score:.2f})"
+            )
+            if self.confident:
+                return (
+                    f"global alignment only, no local matches: {found}; no matching was "
+                    f"kept ({self._rejections()})"
+                )
+            runner_up = self.hypotheses[1].score if len(self.hypotheses) > 1 else 0.0
             return (
-                f"global alignment only, no local matches: rotation {best.angle_deg:.1f}°, "
-                f"scale {best.scale:.2f} (orientation score {best.score:.2f}); no matching "
-                f"was kept ({self._rejections()})"
+                f"no matching was kept and the global alignment is not confident: shown is "
+                f"its best guess, {found}, runner-up score {runner_up:.2f}; check it in the "
+                "fusion view, or try another matcher, a higher matching resolution, or place "
+                f"a few landmarks in the Annotate tab ({self._rejections()})"
             )
         chosen = self.candidates[self.chosen]
         if not chosen.verified:
             return (
-                "no matching was kept and the global alignment is not confident (the "
-                "matches shown are those without pre-alignment): try another matcher, a "
-                "higher matching resolution, or place a few landmarks in the Annotate tab"
+                f"no matching was kept (the matches shown are those without pre-alignment; "
+                f"{self._rejections()}): try another matcher, a higher matching resolution, "
+                "or place a few landmarks in the Annotate tab"
             )
         if chosen.trusted and chosen.agreement_px <= AGREE_PX:
             why = f"its fit agrees with the global alignment within {chosen.agreement_px:.1f} px"
@@ -248,12 +264,17 @@ def register(
         )
         found = Prealignment(hypotheses, tuple(candidates), chosen, False, seconds)
         return candidates[chosen].matches, found
-    confident = confident_alignment(hypotheses) and planar
+    guess = planar and bool(hypotheses)
     plain = next((i for i, h in enumerate(order) if h is None), None)
     found = Prealignment(
-        hypotheses, tuple(candidates), None if confident else plain, confident, seconds
+        hypotheses,
+        tuple(candidates),
+        None if guess else plain,
+        guess,
+        seconds,
+        confident_alignment(hypotheses),
     )
-    if confident:
+    if guess:
         return Matches.empty(), found
     return candidates[plain].matches, found
 

@@ -10,11 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from . import pipeline, render
+from .geometry import PLANAR_MODELS, Geometry, decompose_planar
 from .pipeline import PairOutcome
 from .prepare import as_rgb, resize_longest_edge
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720
+MATCHES_DRAWN = 200  # lines the matches view draws at most (the data keeps every match)
+THUMBNAIL_HEIGHT = 96  # of an example pair in the gallery
 
 
 def for_display(image: np.ndarray | None) -> np.ndarray | None:
@@ -22,7 +25,12 @@ def for_display(image: np.ndarray | None) -> np.ndarray | None:
 
 
 def matches_view(outcome: PairOutcome, inliers_only: bool) -> np.ndarray:
-    return render_matches(outcome, inliers_only, max_height=MATCHES_MAX_HEIGHT)
+    return render_matches(outcome, inliers_only, MATCHES_MAX_HEIGHT, MATCHES_DRAWN)
+
+
+def pair_thumbnail(image0: np.ndarray, image1: np.ndarray) -> np.ndarray:
+    """Both images side by side, small (the examples gallery)."""
+    return render.side_by_side(image0, image1, THUMBNAIL_HEIGHT)[0]
 
 
 def warped_view(outcome: PairOutcome) -> np.ndarray | None:
@@ -73,22 +81,22 @@ def matcher_note(info) -> str:
 
 
 def info_markdown(outcome: PairOutcome) -> str:
-    """Counts, timings and the fit's outcome, for the results panel."""
+    """Counts, timings, the fit's outcome and the transform, then the images and the
+    pre-alignment's account, for the results panel."""
     geometry, image0, image1 = outcome.geometry, outcome.image0, outcome.image1
     lines = [
         f"**{len(outcome.matches)} matches** with `{outcome.matcher}` in "
         f"{outcome.match_seconds:.2f} s",
-        f"image 0: {image0.name} ({image0.width}×{image0.height}, {image0.original.dtype}) · "
-        f"image 1: {image1.name} ({image1.width}×{image1.height}, {image1.original.dtype})",
     ]
-    if outcome.turn:
-        lines.append(f"Rotation search: {pipeline.turn_note(outcome.turn)}")
-    if outcome.prealignment:
-        lines.append(f"Pre-alignment: {outcome.prealignment.note()}")
-    if outcome.global_only:
+    if outcome.global_only and outcome.prealignment.confident:
         lines.append(
             "**Global alignment only, no local matches**: the warp and fusion show the "
             "similarity the global alignment found; no match supports it."
+        )
+    elif outcome.global_only:
+        lines.append(
+            "**Not registered with confidence**: the warp and fusion show the global "
+            "alignment's best guess; no match supports it and it barely beats the runner-up."
         )
     elif geometry.success:
         lines.append(
@@ -101,9 +109,62 @@ def info_markdown(outcome: PairOutcome) -> str:
             lines.append(f"⚠ {warning}")
     else:
         lines.append(f"**No {geometry.model}**: {geometry.reason}")
+    if geometry.success:
+        lines.append(transform_line(geometry))
     if outcome.nonrigid:
         lines.append(nonrigid_line(outcome))
+    # the details last: the results panel may scroll them
+    lines.append(
+        f"image 0: {image0.name} ({image0.width}×{image0.height}, {image0.original.dtype}) · "
+        f"image 1: {image1.name} ({image1.width}×{image1.height}, {image1.original.dtype})"
+    )
+    if outcome.turn:
+        lines.append(f"Rotation search: {pipeline.turn_note(outcome.turn)}")
+    if outcome.prealignment:
+        lines.append(f"Pre-alignment: {outcome.prealignment.note()}")
     return "\n\n".join(lines)
+
+
+def transform_line(geometry: Geometry) -> str:
+    """A successful fit in words: rotation, scales, shear and translation of a planar warp."""
+    if geometry.model not in PLANAR_MODELS:
+        return f"Transform: {geometry.model} matrix (epipolar geometry, no single warp)."
+    parts = decompose_planar(geometry.matrix)
+    tx, ty = parts.translation
+    text = (
+        f"Transform: rotation {parts.rotation_deg:.1f}°, scale {parts.scale_x:.3f} × "
+        f"{parts.scale_y:.3f}, shear {parts.shear:.3f}, translation ({tx:.1f}, {ty:.1f}) px"
+    )
+    if geometry.model == "homography":
+        text += f", perspective ({parts.perspective[0]:.2g}, {parts.perspective[1]:.2g})"
+    return text
+
+
+def status_text(outcome: PairOutcome) -> str:
+    """The status line after a match or re-fit: a warning with what to try, else what the
+    controls do now."""
+    geometry = outcome.geometry
+    if outcome.global_only:
+        guess = "" if outcome.prealignment.confident else ", a best guess,"
+        return (
+            f"⚠ No local matches support the global alignment shown{guess}. Try another "
+            "matcher, a higher matching resolution or a lower match threshold, or place a "
+            "few landmarks in the Annotate tab."
+        )
+    if not geometry.success:
+        return (
+            f"⚠ No {geometry.model}: {geometry.reason}. Try a higher inlier threshold, "
+            "another model, or another matcher."
+        )
+    if pipeline.reliability_warning(outcome):
+        return (
+            "⚠ The fit looks unreliable (see the summary). Try another matcher, the quarter "
+            "turns pre-alignment, or another model."
+        )
+    return (
+        f"✓ {geometry.num_inliers} inliers of {len(outcome.matches)} matches. Changing the "
+        "model, method or inlier threshold re-fits at once."
+    )
 
 
 def nonrigid_line(outcome: PairOutcome) -> str:
@@ -115,11 +176,24 @@ def nonrigid_line(outcome: PairOutcome) -> str:
     return f"Non-rigid warp: B-spline fitted to {registration.matches_used} matches."
 
 
-def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height: int = 720):
-    """Matches coloured by confidence with a colour-bar legend, strongest drawn last."""
+def render_matches(
+    outcome: PairOutcome,
+    inliers_only: bool = False,
+    max_height: int = 720,
+    max_lines: int | None = None,
+):
+    """Matches coloured by confidence with a colour-bar legend, strongest drawn last; at
+    most ``max_lines`` of them (a fixed random subset), the caption says how many."""
     matches = outcome.matches
     if inliers_only and outcome.geometry.success:
         matches = matches.subset(outcome.geometry.inliers)
+    total = len(matches)
+    kind = "inlier matches" if inliers_only else "matches"
+    caption = f"{total} {kind}"
+    drawn = render.drawn_subset(total, max_lines)
+    if len(drawn) < total:
+        matches = matches.subset(drawn)
+        caption = f"showing {len(drawn)} of {total} {kind}"
     order = np.argsort(matches.confidence, kind="stable")
     canvas = render.draw_matches(
         outcome.image0.rgb,
@@ -128,7 +202,7 @@ def render_matches(outcome: PairOutcome, inliers_only: bool = False, max_height:
         matches.kpts1[order],
         render.confidence_colors(matches.confidence[order]),
         max_height=max_height,
-        text=f"{len(matches)} {'inlier ' if inliers_only else ''}matches",
+        text=caption,
     )
     return render.with_legend(canvas, render.legend_colorbar(canvas.shape[1], "confidence"))
 

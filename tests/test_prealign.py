@@ -72,13 +72,14 @@ def test_a_large_rotation_registers_where_the_plain_matcher_fails():
 
 
 def identity_hypothesis(grey0, grey1, k):
-    """Stage 1 finding the identity, not confidently (so that an unverified matching of the
-    random-weight fixture model is kept, not replaced by the global alignment)."""
+    """Stage 1 finding the identity."""
     return [AlignmentHypothesis(np.eye(3), 0.0, 0.0, 1.0)]
 
 
 @pytest.mark.parametrize("matcher", ["sift", "matchanything-eloftr"])
 def test_an_identity_hypothesis_gives_the_plain_matchers_result(monkeypatch, tmp_path, matcher):
+    """The plain pair is matched once, as without the switch; its result is the outcome when
+    it is kept (SIFT here), and the identity when it is not (the random-weight fixture)."""
     if matcher == "matchanything-eloftr":
         if not (FIXTURE / "eloftr_random.ckpt").exists():
             pytest.skip("reference fixtures absent")
@@ -90,9 +91,18 @@ def test_an_identity_hypothesis_gives_the_plain_matchers_result(monkeypatch, tmp
     settings = MatchSettings(matcher, estimator=EstimatorOptions("homography"))
     plain = match_pair(image0, image1, built, dataclasses.replace(settings, prealign="none"))
     staged = match_pair(image0, image1, built, settings)
-    np.testing.assert_array_equal(staged.matches.kpts0, plain.matches.kpts0)
-    np.testing.assert_array_equal(staged.matches.kpts1, plain.matches.kpts1)
-    np.testing.assert_array_equal(staged.geometry.matrix, plain.geometry.matrix)
+    (only,) = staged.prealignment.candidates
+    assert only.hypothesis is None
+    np.testing.assert_array_equal(only.matches.kpts0, plain.matches.kpts0)
+    np.testing.assert_array_equal(only.matches.kpts1, plain.matches.kpts1)
+    np.testing.assert_array_equal(only.geometry.matrix, plain.geometry.matrix)
+    if only.verified:
+        np.testing.assert_array_equal(staged.matches.kpts0, plain.matches.kpts0)
+        np.testing.assert_array_equal(staged.geometry.matrix, plain.geometry.matrix)
+    else:
+        assert staged.global_only and len(staged.matches) == 0
+        np.testing.assert_array_equal(staged.geometry.matrix, np.eye(3))
+    assert only.verified == (matcher == "sift")
 
 
 class NoMatches(Matcher):
@@ -116,8 +126,14 @@ def test_nothing_confident_says_what_to_try():
     outcome = match_pair(
         loaded(noise0, "n0.png"), loaded(noise1, "n1.png"), NoMatches(), MatchSettings("sift")
     )
-    assert not outcome.global_only and outcome.prealignment.chosen is not None
+    assert outcome.global_only and not outcome.prealignment.confident
+    assert "not confident: shown is its best guess" in outcome.prealignment.note()
     assert "try another matcher" in outcome.prealignment.note()
+    assert "Not registered with confidence" in views.info_markdown(outcome)
+    epipolar = MatchSettings("sift", estimator=EstimatorOptions("fundamental"))
+    outcome = match_pair(loaded(noise0, "n0.png"), loaded(noise1, "n1.png"), NoMatches(), epipolar)
+    assert not outcome.global_only and outcome.prealignment.chosen is not None
+    assert "no matching was kept" in outcome.prealignment.note()
 
 
 class ShiftedMatches(Matcher):
