@@ -17,6 +17,13 @@ from .store import LandmarkStore, StoreError
 PROJECT_MODELS = ("affine", "homography", "fundamental")
 
 
+def project_model(store: LandmarkStore, project: str) -> str:
+    """The model ``project`` is scored with: the one recorded for it (an imported data
+    set's) when it is one of ``PROJECT_MODELS``, else affine."""
+    model = store.project_model(project)
+    return model if model in PROJECT_MODELS else "affine"
+
+
 def project_dataset(store: LandmarkStore, project: str, model: str = "affine") -> Dataset:
     """Every pair of ``project`` with at least one landmark."""
     if model not in PROJECT_MODELS:

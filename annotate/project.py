@@ -79,7 +79,9 @@ def _add_points(store, pair_id, points0, points1, annotator) -> None:
 
 def import_dataset(store: LandmarkStore, project: str, dataset: Dataset, annotator: str):
     """The pairs of a landmark data set read by the evaluator's loaders (so a project
-    holds exactly what the published evaluation scores), with their GT points."""
+    holds exactly what the published evaluation scores), with their GT points; the
+    project is then scored with the data set's model."""
+    store.set_project_model(project, dataset.model)
     pair_ids = []
     for pair in dataset.pairs:
         pair_id = store.add_pair(

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DEFAULT_DATABASE = Path("annotations.sqlite")  # in the working folder; every entry point takes --db
 # Migration k brings a database from version k - 1 to k; run in order, each in a transaction.
 MIGRATIONS = {
@@ -53,6 +53,8 @@ MIGRATIONS = {
     # The diagonal an imported pair table gives for rTRE (ANHIR rounds it); NULL = computed
     # from the target image's size.
     2: "ALTER TABLE pairs ADD COLUMN diagonal1 REAL",
+    # The geometric model a project is scored with (an imported data set's); NULL = unset.
+    3: "ALTER TABLE projects ADD COLUMN model TEXT",
 }
 NAME_RULE = "1-120 characters, no '/', '\\', control characters or leading '.'"
 
@@ -177,6 +179,17 @@ class LandmarkStore:
                 "INSERT OR IGNORE INTO projects (name, created_at) VALUES (?, ?)", (name, _now())
             )
             return db.execute("SELECT id FROM projects WHERE name = ?", (name,)).fetchone()[0]
+
+    def set_project_model(self, name: str, model: str) -> None:
+        """Record the geometric model project ``name`` is scored with (created when new)."""
+        project_id = self.project(name)
+        with self._transaction() as db:
+            db.execute("UPDATE projects SET model = ? WHERE id = ?", (model, project_id))
+
+    def project_model(self, name: str) -> str | None:
+        """The model recorded for project ``name``, None when unset or no such project."""
+        row = self.db.execute("SELECT model FROM projects WHERE name = ?", (name,)).fetchone()
+        return row[0] if row else None
 
     def projects(self) -> list[str]:
         return [row[0] for row in self.db.execute("SELECT name FROM projects ORDER BY name")]

@@ -8,15 +8,16 @@ from pathlib import Path
 import gradio as gr
 import pandas as pd
 
-from annotate.evaluate import PROJECT_MODELS, project_dataset
+from annotate.evaluate import PROJECT_MODELS, project_dataset, project_model
 from annotate.store import LandmarkStore
 from evaluation.report import write_reports
 from evaluation.runner import dataset_settings, evaluate, summarize
+from matchers.hub import weight_status
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 
-from .ui_common import matcher_label, prealign_radio, user_errors
+from .ui_common import prealign_radio, reports_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -41,13 +42,57 @@ def summary_rows(summaries) -> tuple[list[str], list[list]]:
     return headers, rows
 
 
-def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
-    def on_projects():
-        with LandmarkStore(database) as store:
-            return gr.Dropdown(choices=store.projects())
+def plural(count: int, noun: str) -> str:
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
-    @user_errors
-    def on_evaluate(name, matchers, model, prealign=DEFAULT_PREALIGN, progress=gr.Progress()):
+
+def usable_matchers() -> tuple[list[tuple[str, str]], str]:
+    """The checkbox choices (matchers whose weights are in place) and a note naming the
+    others with what they lack, '' when every matcher is usable."""
+    usable, missing = [], []
+    for name, info in REGISTRY.items():
+        if info.missing_weights():
+            missing.append(f"{info.display_name} ({weight_status(name)})")
+        else:
+            usable.append((f"{info.display_name} ({info.kind})", name))
+    if not missing:
+        return usable, ""
+    return usable, (
+        f"Not offered, their weights are not installed: {'; '.join(missing)}. "
+        "`matchanything weights download NAME` fetches them."
+    )
+
+
+def show_results(plot):
+    """The results' widgets, shown once there are results (a run's plot)."""
+    shown = plot is not None
+    return gr.Dataframe(visible=shown), gr.Image(visible=shown), gr.File(visible=shown)
+
+
+def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
+    def on_tab():
+        """Projects and usable matchers as they are now."""
+        usable, missing_note = usable_matchers()
+        with LandmarkStore(database) as store:
+            projects = store.projects()
+        return gr.Dropdown(choices=projects), gr.CheckboxGroup(choices=usable), missing_note
+
+    def on_project(name):
+        """The model the project is scored with (an imported data set's)."""
+        if not name:
+            return gr.skip()
+        with LandmarkStore(database) as store:
+            return project_model(store, name)
+
+    @reports_errors(lambda message: (None, None, None, message))
+    def on_evaluate(
+        name,
+        matchers,
+        model,
+        prealign=DEFAULT_PREALIGN,
+        progress=gr.Progress(),
+        request: gr.Request | None = None,
+    ):
         if not name:
             raise gr.Error("Pick a project.")
         if not matchers:
@@ -69,8 +114,8 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
         write_reports(results, summaries, folder)
         headers, rows = summary_rows(summaries)
         note = (
-            f"{len(dataset.pairs)} pairs of **{name}** scored with the {model} model "
-            f"({dataset.protocol} protocol), pre-alignment: {prealign}."
+            f"{plural(len(dataset.pairs), 'pair')} of **{name}** scored with the {model} "
+            f"model ({dataset.protocol} protocol), pre-alignment: {prealign}."
         )
         return (
             pd.DataFrame(rows, columns=headers),
@@ -91,27 +136,44 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
                 label="Project", choices=[], allow_custom_value=True, elem_id="eval_project"
             )
             model = gr.Radio(
-                list(PROJECT_MODELS), value="affine", label="Model", elem_id="eval_model"
+                list(PROJECT_MODELS),
+                value="affine",
+                label="Model (the project's own when it has one)",
+                elem_id="eval_model",
             )
+        usable, missing_note = usable_matchers()
         matchers = gr.CheckboxGroup(
-            [(matcher_label(i), n) for n, i in REGISTRY.items()],
+            usable,
             value=[DEFAULT_MATCHER],
             label="Matchers",
             elem_id="eval_matchers",
         )
+        missing = gr.Markdown(missing_note, elem_id="eval_missing")
         prealign = prealign_radio("eval_prealign")
         run = gr.Button("Evaluate", variant="primary", elem_id="evaluate")
-        note = gr.Markdown(elem_id="eval_note")
-        table = gr.Dataframe(interactive=False, elem_id="eval_table")
+        note = gr.Markdown(
+            "Pick a project and matchers, then press **Evaluate**.",
+            elem_id="eval_note",
+            container=True,
+        )
+        table = gr.Dataframe(interactive=False, visible=False, elem_id="eval_table")
         with gr.Row():
-            plot = gr.Image(label="Success rate", interactive=False, elem_id="eval_plot")
-            files = gr.File(
-                label="CSV", file_count="multiple", interactive=False, elem_id="eval_files"
+            plot = gr.Image(
+                label="Success rate", interactive=False, visible=False, elem_id="eval_plot"
             )
-        tab.select(on_projects, None, project_name, api_visibility="private")
+            files = gr.File(
+                label="CSV",
+                file_count="multiple",
+                interactive=False,
+                visible=False,
+                elem_id="eval_files",
+            )
+        private = {"api_visibility": "private"}
+        tab.select(on_tab, None, [project_name, matchers, missing], **private)
+        project_name.change(on_project, project_name, model, **private)
         run.click(
             on_evaluate,
             [project_name, matchers, model, prealign],
             [table, plot, files, note],
             api_name="evaluate_project",
-        )
+        ).then(show_results, plot, [table, plot, files], **private)

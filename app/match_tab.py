@@ -1,44 +1,37 @@
 """The Match tab: upload or pick a pair, match, inspect, warp, fuse, export.
 
-``MatchHandlers`` holds the tab's handlers, each a method that can be called and tested
-without the page; ``add_match_tab`` lays the widgets out and wires them. The public
-``/match`` and ``/reestimate`` endpoints take named parameters (their names below).
+``add_match_tab`` lays the widgets out and wires them to ``MatchHandlers``
+(``match_handlers``). The registration comes first: at 1280x720 the status, the summary
+and the fusion and warp fill the first screen, the matches come below. The public
+``/match``, ``/reestimate``, ``/export`` and ``/view3d`` endpoints take named parameters
+(the handlers' parameter names); the status box is the page's, fed through a state.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gradio as gr
 
 from matchers import views
-from matchers.export import export_zip, transform_json
-from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
-from matchers.imageio import LoadedImage, load_image
-from matchers.pipeline import PairOutcome, match_pair, reestimate
-from matchers.prealign import HYPOTHESES
-from matchers.reconstruction import intrinsics_for, two_view_scene
-from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
-from matchers.rotation import TURNS
-from matchers.settings import DEFAULT_PREALIGN, MatchSettings
+from matchers.geometry import SUPPORTED_METHODS
+from matchers.imageio import load_image
+from matchers.registry import DEFAULT_MATCHER, REGISTRY
 
-from .ui_common import (
-    close_resource,
-    fov_slider,
-    matcher_label,
-    prealign_radio,
-    user_errors,
-    viewer_link,
+from .match_handlers import (
+    APP_MAX_MATCHES,
+    ESTIMATOR,
+    MatchHandlers,
+    matcher_changed,
+    remove_folder,
+    show_certainty,
+    show_status,
 )
-from .viewers import SceneViewer
+from .ui_common import close_resource, fov_slider, matcher_label, prealign_radio
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
 APP_MODELS = ("affine", "similarity", "homography", "fundamental")
-APP_MAX_MATCHES = 2000  # the app's cap on matches (drawn and fitted); 0 in the box = all
 FUSION_MODES = [
     ("Blend", "blend"),
     ("Checkerboard", "checkerboard"),
@@ -46,7 +39,8 @@ FUSION_MODES = [
     ("False colour", "false_colour"),
     ("Edges", "edges"),
 ]
-ESTIMATOR = EstimatorOptions()  # the defaults the geometry widgets start at
+READY = "Upload two images or pick an example, then press **Match**."
+RESULT_HEIGHT = 300  # px of the fusion and warp, so both fit the first screen at 720 px
 
 
 def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
@@ -60,199 +54,31 @@ def example_pairs(folder: Path = EXAMPLES_DIR) -> list[tuple[str, str, str]]:
     ]
 
 
-def ui_settings(
-    matcher: str,
-    resize_max: float | None,
-    match_threshold: float | None,
-    max_matches: float | None,
-    model: str,
-    method: str,
-    threshold: float,
-    nonrigid: bool,
-    prealign: str,
-) -> MatchSettings:
-    """The settings the Match tab's widgets describe (None: the matcher's default)."""
-    options = {"max_matches": int(max_matches or 0) or None}  # 0 or None: all
-    if resize_max is not None:
-        options["resize_max"] = int(resize_max)
-    if match_threshold is not None:
-        options["match_threshold"] = float(match_threshold)
-    return MatchSettings(
-        matcher,
-        options,
-        EstimatorOptions(model, method, float(threshold)),
-        prealign,
-        bool(nonrigid),
+def example_gallery(pairs: list[tuple[str, str, str]]) -> gr.Gallery:
+    """Thumbnails of the example pairs (both images side by side), captioned by kind."""
+    thumbnails = [
+        (views.pair_thumbnail(load_image(p0).rgb, load_image(p1).rgb), label)
+        for label, p0, p1 in pairs
+    ]
+    return gr.Gallery(
+        thumbnails,
+        label="Examples (click one to load the pair)",
+        columns=3,
+        height="auto",
+        object_fit="contain",
+        allow_preview=False,
+        elem_id="examples",
     )
-
-
-def matchings(prealign: str) -> int:
-    """The most times a pre-alignment matches the pair."""
-    return {"global": HYPOTHESES + 1, "quarter-turns": len(TURNS)}.get(prealign, 1)
-
-
-def remove_folder(folder: str | None) -> None:
-    if folder:
-        shutil.rmtree(folder, ignore_errors=True)
-
-
-@dataclass
-class MatchHandlers:
-    """What the tab's buttons and controls do; the widgets' values come in by name."""
-
-    cache: MatcherCache
-    max_pixels: int
-    scratch: str
-    host: str
-
-    def load(self, path: str | None, which: str) -> LoadedImage:
-        if not path:
-            raise gr.Error(f"Upload image {which} first (or pick an example).")
-        return load_image(path, name=Path(path).name, max_pixels=self.max_pixels)
-
-    @user_errors
-    def preview(self, path):
-        return None if not path else views.for_display(self.load(path, "").rgb)
-
-    def rendered(self, outcome: PairOutcome, inliers_only, fusion_mode, alpha, tile):
-        return (
-            outcome,
-            views.info_markdown(outcome),
-            views.matches_view(outcome, inliers_only),
-            views.warped_view(outcome),
-            views.fusion_view(outcome, fusion_mode, alpha, tile),
-            views.certainty_view(outcome),
-            transform_json(outcome),
-            None,  # a previous export no longer matches: clear it
-        )
-
-    @user_errors
-    def match(
-        self,
-        image0: str,
-        image1: str,
-        matcher: str = DEFAULT_MATCHER,
-        resize_max: float | None = None,
-        match_threshold: float | None = None,
-        max_matches: float = APP_MAX_MATCHES,
-        model: str = ESTIMATOR.model,
-        method: str = ESTIMATOR.method,
-        threshold: float = ESTIMATOR.threshold,
-        nonrigid: bool = False,
-        prealign: str = DEFAULT_PREALIGN,
-        inliers_only: bool = False,
-        fusion_mode: str = "blend",
-        alpha: float = 0.5,
-        tile: float = 64,
-        progress=gr.Progress(),
-    ):
-        progress(0.05, desc="Loading images")
-        loaded0, loaded1 = self.load(image0, "0"), self.load(image1, "1")
-        settings = ui_settings(
-            matcher,
-            resize_max,
-            match_threshold,
-            max_matches,
-            model,
-            method,
-            threshold,
-            nonrigid,
-            prealign,
-        )
-        info = REGISTRY[matcher]
-        slow = views.slow_warning(info, matchings(prealign))
-        if slow:
-            gr.Warning(slow)
-        progress(0.15, desc=f"Matching with {info.display_name}")
-        outcome = match_pair(
-            loaded0,
-            loaded1,
-            self.cache.get(matcher, **settings.matcher_options),
-            settings,
-            progress=lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage),
-        )
-        progress(0.85, desc="Rendering")
-        return self.rendered(outcome, inliers_only, fusion_mode, alpha, tile)
-
-    @user_errors
-    def reestimate(
-        self,
-        outcome: PairOutcome | None,
-        model: str = ESTIMATOR.model,
-        method: str = ESTIMATOR.method,
-        threshold: float = ESTIMATOR.threshold,
-        nonrigid: bool = False,
-        inliers_only: bool = False,
-        fusion_mode: str = "blend",
-        alpha: float = 0.5,
-        tile: float = 64,
-    ):
-        if outcome is None:
-            raise gr.Error("Match a pair first; re-estimating reuses its matches.")
-        settings = outcome.settings.with_estimator(
-            model=model, method=method, threshold=float(threshold)
-        )
-        settings = replace(settings, nonrigid=bool(nonrigid))
-        return self.rendered(reestimate(outcome, settings), inliers_only, fusion_mode, alpha, tile)
-
-    @user_errors
-    def inliers_only(self, outcome, inliers_only):
-        return None if outcome is None else views.matches_view(outcome, inliers_only)
-
-    @user_errors
-    def fusion(self, outcome, fusion_mode, alpha, tile):
-        return None if outcome is None else views.fusion_view(outcome, fusion_mode, alpha, tile)
-
-    @user_errors
-    def export(self, outcome, previous_folder):
-        if outcome is None:
-            raise gr.Error("Match a pair first; there is nothing to export yet.")
-        remove_folder(previous_folder)
-        folder = tempfile.mkdtemp(dir=self.scratch)
-        stem = f"{Path(outcome.image0.name).stem}__{Path(outcome.image1.name).stem}"
-        path = Path(folder) / f"matchanything_{stem}.zip"
-        path.write_bytes(export_zip(outcome))
-        return str(path), folder
-
-    @user_errors
-    def view3d(self, outcome, fov_deg, previous, progress=gr.Progress()):
-        if outcome is None:
-            raise gr.Error("Match a pair first; the 3D view is built from its matches.")
-        progress(0.2, desc="Relative pose and triangulation")
-        K0 = intrinsics_for(outcome.image0, None if outcome.image0.focal_35mm else fov_deg)
-        K1 = intrinsics_for(outcome.image1, None if outcome.image1.focal_35mm else fov_deg)
-        result = two_view_scene(outcome.image0.rgb, outcome.image1.rgb, outcome.matches, K0, K1)
-        if not result.success:
-            raise gr.Error(f"No 3D interpretation: {result.reason}")
-        close_resource(previous)
-        viewer = SceneViewer(result.scene, host=self.host)
-        detail = f"{len(result.scene.points)} points, {result.num_inliers} pose inliers"
-        return viewer_link(self.host, viewer.port, detail), viewer
-
-
-def matcher_changed(name):
-    """The note, resolution and threshold that go with a newly chosen matcher."""
-    info = REGISTRY[name]
-    conf = info.default_conf()
-    return views.matcher_note(info), conf["resize_max"], conf["match_threshold"]
-
-
-def model_changed(model, method):
-    choices = list(SUPPORTED_METHODS[model])
-    return gr.Dropdown(choices=choices, value=method if method in choices else ESTIMATOR.method)
-
-
-def show_certainty(outcome):
-    return gr.Image(visible=outcome is not None and outcome.matches.is_dense)
 
 
 def add_match_tab(
     handlers: MatchHandlers, examples_dir: Path = EXAMPLES_DIR
 ) -> tuple[gr.File, gr.File, gr.Markdown, gr.Button]:
-    """Build the tab inside the current Blocks; returns its two file fields, its summary and
-    its *Annotate this pair* button, which the app wires to the Annotate tab."""
+    """Build the tab inside the current Blocks; returns its two file fields, its status box
+    and its *Annotate this pair* button, which the app wires to the Annotate tab."""
     default_conf = REGISTRY[DEFAULT_MATCHER].default_conf()
     outcome_state = gr.State(None)
+    status_state = gr.State("")  # a handler's status line, shown by ``show_status``
     # Each session's export lives in its own folder inside the app's scratch folder: removed
     # when the session ends or after an hour, and all of it when the app stops.
     export_folder = gr.State(None, time_to_live=3600, delete_callback=remove_folder)
@@ -265,23 +91,15 @@ def add_match_tab(
                     file1 = gr.File(label="Image 1 (target / fixed)", elem_id="file1")
                 with gr.Row():
                     preview0 = gr.Image(
-                        label="Image 0", interactive=False, height=200, elem_id="preview0"
+                        label="Image 0", interactive=False, height=160, elem_id="preview0"
                     )
                     preview1 = gr.Image(
-                        label="Image 1", interactive=False, height=200, elem_id="preview1"
+                        label="Image 1", interactive=False, height=160, elem_id="preview1"
                     )
-                with gr.Row():
-                    match_button = gr.Button("Match", variant="primary", elem_id="match")
-                    reestimate_button = gr.Button("Re-estimate", elem_id="reestimate")
+                match_button = gr.Button("Match", variant="primary", elem_id="match")
                 pairs = example_pairs(examples_dir)
-                if pairs:
-                    gr.Examples(
-                        [[p0, p1] for _, p0, p1 in pairs],
-                        inputs=[file0, file1],
-                        example_labels=[label for label, _, _ in pairs],
-                        label="Examples",
-                    )
-                with gr.Accordion("Matching", open=True):
+                gallery = example_gallery(pairs) if pairs else None
+                with gr.Accordion("Matching (a change needs a new Match)", open=True):
                     matcher = gr.Dropdown(
                         [(matcher_label(info), name) for name, info in REGISTRY.items()],
                         value=DEFAULT_MATCHER,
@@ -297,6 +115,7 @@ def add_match_tab(
                         value=default_conf["resize_max"],
                         step=32,
                         label="Matching resolution (longest edge, px)",
+                        elem_id="resize",
                     )
                     match_threshold = gr.Slider(
                         0.0,
@@ -309,7 +128,7 @@ def add_match_tab(
                         APP_MAX_MATCHES, precision=0, minimum=0, label="Maximum matches (0 = all)"
                     )
                     prealign = prealign_radio("prealign")
-                with gr.Accordion("Geometry", open=True):
+                with gr.Accordion("Geometry (re-fits at once)", open=True):
                     model = gr.Radio(
                         list(APP_MODELS),
                         value=ESTIMATOR.model,
@@ -328,6 +147,7 @@ def add_match_tab(
                         value=ESTIMATOR.threshold,
                         step=0.5,
                         label="Inlier threshold (px)",
+                        elem_id="threshold",
                     )
                     nonrigid = gr.Checkbox(
                         False,
@@ -336,33 +156,37 @@ def add_match_tab(
                         elem_id="nonrigid",
                     )
             with gr.Column(scale=3):
-                info = gr.Markdown(
-                    "Upload two images or pick an example, then press **Match**.",
-                    label="Summary",
-                    elem_id="info",
-                )
-                inliers_only = gr.Checkbox(False, label="Inliers only", elem_id="inliers_only")
-                matches_image = gr.Image(
-                    label="Matches, coloured by confidence",
-                    format="png",
-                    interactive=False,
-                    elem_id="matches",
-                )
+                status = gr.Markdown(READY, elem_id="status", container=True)
+                info = gr.Markdown(label="Summary", elem_id="info", line_breaks=True)
                 with gr.Row():
-                    warped_image = gr.Image(
-                        label="Image 0 warped onto image 1",
-                        format="png",
-                        interactive=False,
-                        elem_id="warped",
-                    )
                     fusion_image = gr.Image(
                         label="Fusion of warped image 0 and image 1",
-                        format="png",
+                        format="jpeg",  # display only (exports are PNG); fast to re-send
                         interactive=False,
+                        height=RESULT_HEIGHT,
                         elem_id="fusion",
+                    )
+                    warped_image = gr.Image(
+                        label="Image 0 warped onto image 1",
+                        format="jpeg",  # display only (exports are PNG); fast to re-send
+                        interactive=False,
+                        height=RESULT_HEIGHT,
+                        elem_id="warped",
                     )
                 fusion_mode = gr.Radio(
                     FUSION_MODES, value="blend", label="Fusion mode", elem_id="fusion_mode"
+                )
+                with gr.Row():
+                    alpha = gr.Slider(
+                        0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
+                    )
+                    tile = gr.Slider(8, 256, value=64, step=8, label="Checkerboard: tile (px)")
+                inliers_only = gr.Checkbox(False, label="Inliers only", elem_id="inliers_only")
+                matches_image = gr.Image(
+                    label=f"Matches, coloured by confidence (at most {views.MATCHES_DRAWN} drawn)",
+                    format="png",
+                    interactive=False,
+                    elem_id="matches",
                 )
                 certainty_image = gr.Image(
                     label="Certainty of the dense warp (over image 0)",
@@ -371,12 +195,7 @@ def add_match_tab(
                     visible=False,
                     elem_id="certainty",
                 )
-                with gr.Row():
-                    alpha = gr.Slider(
-                        0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
-                    )
-                    tile = gr.Slider(8, 256, value=64, step=8, label="Checkerboard: tile (px)")
-                with gr.Accordion("Transform", open=False):
+                with gr.Accordion("Transform (raw)", open=False):
                     transform = gr.JSON(label="Transform", elem_id="transform")
                 with gr.Row():
                     export_button = gr.Button("Export zip", elem_id="export")
@@ -389,15 +208,56 @@ def add_match_tab(
                     view3d_button = gr.Button("Open 3D view", elem_id="view3d")
                     view3d_link = gr.Markdown(elem_id="view3d_link")
 
-    file0.change(handlers.preview, file0, preview0, api_visibility="private")
-    file1.change(handlers.preview, file1, preview1, api_visibility="private")
-    model.change(model_changed, [model, method], method, api_visibility="private")
-    matcher.change(
-        matcher_changed, matcher, [matcher_note, resize, match_threshold], api_visibility="private"
+    private = {"api_visibility": "private"}
+
+    def then_status(event):
+        return event.then(show_status, status_state, status, **private)
+
+    for which, file, preview in (("0", file0, preview0), ("1", file1, preview1)):
+        then_status(
+            file.change(
+                handlers.preview,
+                [file, gr.State(which), outcome_state],
+                [status_state, preview],
+                **private,
+            )
+        )
+    if gallery is not None:
+
+        def pick_example(evt: gr.SelectData):
+            _, path0, path1 = pairs[evt.index]
+            return path0, path1
+
+        gallery.select(pick_example, None, [file0, file1], **private)
+
+    matching = [
+        outcome_state,
+        matcher,
+        resize,
+        match_threshold,
+        max_matches,
+        prealign,
+        file0,
+        file1,
+    ]
+    then_status(
+        matcher.change(
+            matcher_changed, matcher, [matcher_note, resize, match_threshold], **private
+        ).then(handlers.flag_stale, matching, status_state, **private)
+    )
+    then_status(
+        gr.on(
+            [resize.release, match_threshold.release, max_matches.input, prealign.input],
+            handlers.flag_stale,
+            matching,
+            status_state,
+            **private,
+        )
     )
     view_inputs = [inliers_only, fusion_mode, alpha, tile]
-    outputs = [
+    results = [
         outcome_state,
+        status_state,
         info,
         matches_image,
         warped_image,
@@ -406,7 +266,7 @@ def add_match_tab(
         transform,
         export_file,
     ]
-    match_button.click(
+    match_button.click(handlers.starting, [matcher, prealign], status, **private).then(
         handlers.match,
         [
             file0,
@@ -422,38 +282,60 @@ def add_match_tab(
             prealign,
             *view_inputs,
         ],
-        outputs,
+        results,
         api_name="match",
-    ).then(show_certainty, outcome_state, certainty_image, api_visibility="private")
-    reestimate_button.click(
-        handlers.reestimate,
-        [outcome_state, model, method, threshold, nonrigid, *view_inputs],
-        outputs,
-        api_name="reestimate",
+    ).then(show_certainty, outcome_state, certainty_image, **private).then(
+        show_status, status_state, status, **private
     )
-    inliers_only.change(
-        handlers.inliers_only,
-        [outcome_state, inliers_only],
-        matches_image,
-        api_visibility="private",
+
+    # The fit settings re-fit the shown matches at once; a stale result stays flagged.
+    refit_inputs = [outcome_state, model, method, threshold, nonrigid, *view_inputs]
+
+    def refitted(event):  # the re-fit's status, or its error's, unless the result is stale
+        event.then(handlers.refit_status, [status_state, *matching], status, **private)
+
+    refitted(
+        gr.on(
+            [method.input, threshold.change, nonrigid.input],
+            handlers.reestimate,
+            refit_inputs,
+            results,
+            api_name="reestimate",
+            trigger_mode="always_last",  # a dragged slider re-fits for its last value
+        )
+    )
+    refitted(model.input(handlers.reestimate_model, refit_inputs, [method, *results], **private))
+    then_status(
+        inliers_only.change(
+            handlers.inliers_only,
+            [outcome_state, inliers_only],
+            [status_state, matches_image],
+            **private,
+        )
     )
     for control in (fusion_mode, alpha, tile):
-        control.change(
-            handlers.fusion,
-            [outcome_state, fusion_mode, alpha, tile],
-            fusion_image,
-            api_visibility="private",
+        then_status(
+            control.change(
+                handlers.fusion,
+                [outcome_state, fusion_mode, alpha, tile],
+                [status_state, fusion_image],
+                **private,
+            )
         )
-    export_button.click(
-        handlers.export,
-        [outcome_state, export_folder],
-        [export_file, export_folder],
-        api_name="export",
+    then_status(
+        export_button.click(
+            handlers.export,
+            [outcome_state, export_folder],
+            [status_state, export_file, export_folder],
+            api_name="export",
+        )
     )
-    view3d_button.click(
-        handlers.view3d,
-        [outcome_state, fov, viewer_state],
-        [view3d_link, viewer_state],
-        api_name="view3d",
+    then_status(
+        view3d_button.click(
+            handlers.view3d,
+            [outcome_state, fov, viewer_state],
+            [status_state, view3d_link, viewer_state],
+            api_name="view3d",
+        )
     )
-    return file0, file1, info, to_annotate
+    return file0, file1, status, to_annotate

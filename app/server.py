@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 
 from matchers.imageio import DEFAULT_MAX_PIXELS
@@ -18,6 +19,33 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
     return user, password
 
 
+# The page's few style fixes: file names in full, a compact summary that scrolls its details
+# (so the fusion stays on the first screen), example thumbnails with their captions below.
+APP_CSS = """
+#file0 tr.file, #file1 tr.file { display: flex; flex-wrap: wrap; }
+#file0 .filename, #file1 .filename { flex: 1 0 100%; overflow: visible; }
+#file0 .stem, #file1 .stem { white-space: normal; overflow-wrap: anywhere; overflow: visible; }
+#info { max-height: 10.5em; overflow-y: auto; }
+#info p { margin: 0 0 4px; }
+#examples .fixed-height { min-height: 0; }
+#examples .thumbnail-item { aspect-ratio: auto; height: auto; }
+#examples .thumbnail-item img { height: 64px; object-fit: contain; }
+#examples .caption-label { position: static; white-space: normal; max-width: 100%;
+                           border: none; background: none; }
+"""
+
+
+def check_port(host: str, port: int) -> None:
+    """An OSError naming the fix when ``port`` of ``host`` is taken (Gradio's own message
+    talks about its environment variable and ``launch()``)."""
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is no owner
+        try:
+            probe.bind((host, port))
+        except OSError as error:
+            raise OSError(f"port {port} is in use; pick another with --port") from error
+
+
 def launch(
     host: str = "127.0.0.1",
     port: int = 7860,
@@ -27,18 +55,24 @@ def launch(
     max_pixels: int = DEFAULT_MAX_PIXELS,
     block: bool = True,
     database: Path | None = None,
+    device: str | None = None,
 ):
     """Start the app and print its URL; returns the Blocks (``block`` False keeps it in
-    the background, for tests)."""
+    the background, for tests). Networks run on ``device`` (None: the CPU)."""
     os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+    from matchers.registry import MatcherCache
+
     from .ui import EXAMPLES_DIR, build_demo
 
     credentials = parse_auth(auth)
+    check_port(host, port)
     from annotate.store import DEFAULT_DATABASE
 
     database = Path(database or DEFAULT_DATABASE)
     database.parent.mkdir(parents=True, exist_ok=True)
-    demo = build_demo(max_pixels=max_pixels, host=host, database=database)
+    demo = build_demo(
+        MatcherCache(device=device), max_pixels=max_pixels, host=host, database=database
+    )
     demo.queue(default_concurrency_limit=concurrency, max_size=64)
     demo.launch(
         server_name=host,
@@ -50,6 +84,7 @@ def launch(
         prevent_thread_lock=True,
         quiet=True,
         footer_links=["api"],
+        css=APP_CSS,
     )
     print(
         f"MatchAnything Studio is running at {demo.local_url}  (Ctrl+C to stop); "

@@ -18,7 +18,8 @@ from matchers.registry import MatcherCache
 
 from .annotate_tab import add_annotate_tab
 from .evaluate_tab import add_evaluate_tab
-from .match_tab import EXAMPLES_DIR, MatchHandlers, add_match_tab
+from .match_handlers import MatchHandlers
+from .match_tab import EXAMPLES_DIR, add_match_tab
 from .tracks_tab import add_tracks_tab
 
 
@@ -39,7 +40,7 @@ def build_demo(
     ) as demo:
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         handlers = MatchHandlers(cache, max_pixels, scratch.name, host)
-        file0, file1, info, to_annotate = add_match_tab(handlers, examples_dir)
+        file0, file1, status, to_annotate = add_match_tab(handlers, examples_dir)
         annotate0, annotate1 = add_annotate_tab(database, cache, scratch.name)
         add_evaluate_tab(database, cache, scratch.name)
         add_tracks_tab(scratch.name, host)
@@ -52,7 +53,7 @@ def build_demo(
                 "project there and press Add pair.",
             ),
             [file0, file1],
-            [annotate0, annotate1, info],
+            [annotate0, annotate1, status],
             api_visibility="private",
         )
     demo.scratch = scratch  # the scratch folder lives, and is removed, with the app

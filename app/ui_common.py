@@ -1,10 +1,12 @@
-"""Pieces the tabs of the app share: error handling, labels, common widgets, viewer links,
-clean-up."""
+"""Pieces the tabs of the app share: error messages and where they go, labels, common
+widgets, viewer links, clean-up."""
 
 from __future__ import annotations
 
 import functools
+import inspect
 import logging
+from collections.abc import Callable
 
 import gradio as gr
 
@@ -16,6 +18,28 @@ from matchers.weights import WeightsError
 log = logging.getLogger(__name__)
 
 
+def error_message(error: Exception, handler: str) -> str:
+    """What the page says about a failure, with what to try next."""
+    if isinstance(error, gr.Error):
+        return error.message
+    if isinstance(error, ImageLoadError):
+        return f"{error} Try another file, or pick an example."
+    if isinstance(error, WeightsError):
+        return (
+            f"{error} Meanwhile pick another matcher: ELoFTR-tiny (the default) and the "
+            "classical ones need no download."
+        )
+    if isinstance(error, MemoryError):
+        return "Out of memory: lower the matching resolution or use smaller images."
+    if isinstance(error, ValueError):
+        return str(error)
+    log.exception("handler %s failed", handler)
+    return (
+        f"Unexpected error ({type(error).__name__}: {error}); details are in the server "
+        "log. Try again, or another matcher or pair."
+    )
+
+
 def user_errors(handler):
     """Turn every failure into a readable message in the UI; the server keeps serving."""
 
@@ -23,22 +47,41 @@ def user_errors(handler):
     def wrapper(*args, **kwargs):
         try:
             return handler(*args, **kwargs)
-        except gr.Error:
-            raise
-        except (ImageLoadError, WeightsError, ValueError) as error:
-            raise gr.Error(str(error)) from error
-        except MemoryError as error:
-            raise gr.Error(
-                "Out of memory: lower the matching resolution or use smaller images."
-            ) from error
         except Exception as error:  # noqa: BLE001 - any bug must still leave a message, not a dead UI
-            log.exception("handler %s failed", handler.__name__)
-            raise gr.Error(
-                f"Unexpected error ({type(error).__name__}: {error}); "
-                "details are in the server log."
-            ) from error
+            raise gr.Error(error_message(error, handler.__name__)) from error
 
     return wrapper
+
+
+def from_page(request: gr.Request | None) -> bool:
+    """Whether a request comes from the app's page (``gradio_client`` marks its calls as
+    API calls with the ``x-gradio-user: api`` header)."""
+    return request is not None and request.headers.get("x-gradio-user") != "api"
+
+
+def reports_errors(failed: Callable[[str], tuple]):
+    """For a handler with a ``request: gr.Request`` parameter: a failure in a request from
+    the page returns ``failed("**Error:** message")``, its outputs with the message for the
+    status box and no view left of an old result (so no error badge over it either); API
+    and Python callers get a ``gr.Error``."""
+
+    def decorate(handler):
+        signature = inspect.signature(handler)
+
+        @functools.wraps(handler)
+        def wrapper(*args, **kwargs):
+            try:
+                return handler(*args, **kwargs)
+            except Exception as error:  # noqa: BLE001 - any bug must still leave a message
+                message = error_message(error, handler.__name__)
+                request = signature.bind_partial(*args, **kwargs).arguments.get("request")
+                if from_page(request):
+                    return failed(f"**Error:** {message}")
+                raise gr.Error(message) from error
+
+        return wrapper
+
+    return decorate
 
 
 def matcher_label(info) -> str:

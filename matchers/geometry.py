@@ -265,6 +265,40 @@ def stretch(H: np.ndarray, point: tuple[float, float]) -> float:
     return float(largest / smallest) if smallest > 1e-12 * max(largest, 1.0) else float("inf")
 
 
+@dataclass(frozen=True)
+class PlanarParts:
+    """A planar warp's linear part as R(rotation) @ [[scale_x, shear * scale_x], [0, scale_y]]
+    plus a translation; ``perspective`` is a homography's last row (0, 0 for affine).
+    A negative ``scale_y`` means a reflection."""
+
+    rotation_deg: float
+    scale_x: float
+    scale_y: float
+    shear: float
+    translation: tuple[float, float]
+    perspective: tuple[float, float]
+
+
+def decompose_planar(H: np.ndarray) -> PlanarParts:
+    """Rotation, scales, shear and translation of a 3x3 (or 2x3) warp, normalised so that
+    H[2, 2] = 1; a homography's linear part is the one it has at the origin."""
+    H = as_3x3(H)
+    H = H / H[2, 2]
+    a, c = H[0, 0], H[1, 0]
+    scale_x = float(np.hypot(a, c))
+    angle = float(np.arctan2(c, a))
+    cos, sin = np.cos(angle), np.sin(angle)
+    upper = np.array([[cos, sin], [-sin, cos]]) @ H[:2, :2]  # R^T A: upper triangular
+    return PlanarParts(
+        float(np.degrees(angle)),
+        scale_x,
+        float(upper[1, 1]),
+        float(upper[0, 1] / scale_x) if scale_x else 0.0,
+        (float(H[0, 2]), float(H[1, 2])),
+        (float(H[2, 0]), float(H[2, 1])),
+    )
+
+
 def warp_image(
     image0: np.ndarray, H_0to1: np.ndarray, size1: tuple[int, int], interpolation=cv2.INTER_LINEAR
 ) -> np.ndarray:

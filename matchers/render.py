@@ -89,7 +89,8 @@ def draw_matches(
         kpts0, kpts1: (N, 2) matched points in original pixels.
         colors: (N, 3) uint8 RGB per match; drawn in order, so put the most
             important last.
-        text: a caption drawn in the top-left corner (e.g. the match count).
+        text: a caption drawn in the bottom-left corner (e.g. the match count), clear
+            of the label a viewer may lay over the top-left one.
     """
     canvas, place0, place1 = side_by_side(image0, image1, max_height)
     points0, points1 = place0(kpts0), place1(kpts1)
@@ -99,8 +100,17 @@ def draw_matches(
         cv2.circle(canvas, a, radius, color, -1, cv2.LINE_AA)
         cv2.circle(canvas, b, radius, color, -1, cv2.LINE_AA)
     if text:
-        put_label(canvas, text, (8, 8))
+        (_, text_height), _ = cv2.getTextSize(text, _FONT, 0.6, 1)
+        put_label(canvas, text, (8, canvas.shape[0] - text_height - 10))
     return canvas
+
+
+def drawn_subset(count: int, limit: int | None, seed: int = 0) -> np.ndarray:
+    """Sorted indices of at most ``limit`` of ``count`` items, drawn uniformly at random with
+    a fixed seed (the same subset every time); all of them when ``limit`` is None."""
+    if limit is None or count <= limit:
+        return np.arange(count)
+    return np.sort(np.random.default_rng(seed).choice(count, limit, replace=False))
 
 
 def draw_keypoints(image: np.ndarray, points: np.ndarray, color=(255, 220, 0), radius: int = 2):

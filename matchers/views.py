@@ -131,9 +131,10 @@ def transform_line(geometry: Geometry) -> str:
         return f"Transform: {geometry.model} matrix (epipolar geometry, no single warp)."
     parts = decompose_planar(geometry.matrix)
     tx, ty = parts.translation
+    shear = round(parts.shear, 3) + 0.0  # no "-0.000"
     text = (
         f"Transform: rotation {parts.rotation_deg:.1f}°, scale {parts.scale_x:.3f} × "
-        f"{parts.scale_y:.3f}, shear {parts.shear:.3f}, translation ({tx:.1f}, {ty:.1f}) px"
+        f"{parts.scale_y:.3f}, shear {shear:.3f}, translation ({tx:.1f}, {ty:.1f}) px"
     )
     if geometry.model == "homography":
         text += f", perspective ({parts.perspective[0]:.2g}, {parts.perspective[1]:.2g})"

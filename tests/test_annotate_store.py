@@ -105,10 +105,13 @@ def test_a_version_1_database_is_migrated_in_place(tmp_path):
     db.commit()
     db.close()
     with LandmarkStore(path) as store:
-        assert store.schema_version() == SCHEMA_VERSION == 2
+        assert store.schema_version() == SCHEMA_VERSION == 3
         (pair,) = store.pairs("p")
         assert pair.name == "x" and pair.diagonal1 is None
         store.add(pair.id, 1, 1, 2, 2, "ann")  # and it is writable
+        assert store.project_model("p") is None
+        store.set_project_model("p", "fundamental")
+        assert store.project_model("p") == "fundamental"
     with LandmarkStore(path) as store:  # opening again migrates nothing twice
         assert len(store.landmarks(pair.id)) == 1
 

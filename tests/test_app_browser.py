@@ -61,8 +61,7 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
     assert "affine fit" in info_text(page)
     page.screenshot(path=str(SCREENSHOTS / "match.png"), full_page=True)
 
-    page.locator("#model").get_by_text("homography").click()
-    page.locator("#reestimate").click()
+    page.locator("#model").get_by_text("homography").click()  # re-fits at once
     inliers = int(wait_for_info(page, r"(\d+) inliers of the homography fit")[1])
     assert f"{count} matches" in info_text(page)  # the matches were kept, not recomputed
 
@@ -93,7 +92,7 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
 
 
 def test_example_gallery_and_a_bad_upload(page, tmp_path):
-    page.get_by_text("Shapes with landmarks: BIRL synthetic image, affine").click()
+    page.locator("#examples").get_by_text("Shapes with landmarks: BIRL synthetic image").click()
     page.locator("#preview1 img").first.wait_for()
     page.locator("#match").click()
     wait_for_info(page, r"\d+ inliers of the affine fit")
@@ -101,7 +100,7 @@ def test_example_gallery_and_a_bad_upload(page, tmp_path):
     bad.write_text("definitely not a PNG")
     page.locator("#file0 button[aria-label='Clear']").click()
     page.locator("#file0 input[type=file]").set_input_files(str(bad))
-    page.get_by_text("not a recognised image").first.wait_for(timeout=30_000)
+    page.locator("#status").get_by_text("not a recognised image").wait_for(timeout=30_000)
     page.screenshot(path=str(SCREENSHOTS / "bad_upload.png"), full_page=True)
 
 

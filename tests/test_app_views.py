@@ -145,3 +145,32 @@ def test_stretch_of_known_warps():
     ]
     singular = np.linalg.svd(np.stack(columns, axis=1), compute_uv=False)
     assert stretch(H, tuple(point)) == pytest.approx(singular[0] / singular[1], rel=1e-5)
+
+
+def test_the_matches_view_draws_a_subset_and_the_export_all(tmp_path, monkeypatch):
+    outcome = outcome_for(tmp_path)
+    count = len(outcome.matches)
+    assert count > 30
+    monkeypatch.setattr(views, "MATCHES_DRAWN", 20)
+    drawn = views.matches_view(outcome, inliers_only=False)
+    full = views.render_matches(outcome, max_height=views.MATCHES_MAX_HEIGHT)
+    assert drawn.shape == full.shape and not np.array_equal(drawn, full)
+    few = views.render_matches(outcome, max_height=views.MATCHES_MAX_HEIGHT, max_lines=count)
+    assert np.array_equal(few, full)  # nothing left out when the limit is not reached
+
+
+def test_summary_gives_the_transform_in_words_and_status_says_what_next(tmp_path):
+    outcome = outcome_for(tmp_path)
+    text = views.info_markdown(outcome)
+    angle = float(text.split("rotation ")[1].split("°")[0])
+    assert angle == pytest.approx(8.0, abs=1.0)  # write_pair turns by 8° and scales by 0.95
+    assert "scale 0.9" in text and "translation (" in text
+    assert views.status_text(outcome).startswith("✓") and "re-fits at once" in views.status_text(
+        outcome
+    )
+    failed = dataclasses.replace(
+        outcome, geometry=dataclasses.replace(outcome.geometry, success=False, reason="too few")
+    )
+    assert "Try" in views.status_text(failed)
+    fundamental = outcome_for(tmp_path, "fundamental")
+    assert "epipolar geometry" in views.info_markdown(fundamental)

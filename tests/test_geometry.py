@@ -219,3 +219,33 @@ def test_estimate_recovers_any_exact_homography(params):
     np.testing.assert_allclose(
         warp_points(grid, result.matrix), target, atol=1e-3 * (1 + np.abs(target).max())
     )
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(-179, 179),
+    st.floats(0.2, 5),
+    st.floats(0.2, 5),
+    st.floats(-1, 1),
+    st.tuples(st.floats(-500, 500), st.floats(-500, 500)),
+)
+def test_decompose_planar_recovers_rotation_scales_shear_translation(angle, sx, sy, shear, t):
+    from matchers.geometry import decompose_planar
+
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    linear = np.array([[c, -s], [s, c]]) @ np.array([[sx, shear * sx], [0, sy]])
+    H = np.vstack([np.hstack([linear, np.array(t)[:, None]]), [0, 0, 1]])
+    parts = decompose_planar(3.0 * H)  # any scale of a homography: normalised first
+    assert parts.rotation_deg == pytest.approx(angle, abs=1e-6)
+    assert (parts.scale_x, parts.scale_y, parts.shear) == pytest.approx((sx, sy, shear), abs=1e-9)
+    assert parts.translation == pytest.approx(t) and parts.perspective == (0.0, 0.0)
+
+
+def test_decompose_planar_of_a_known_similarity_and_a_reflection():
+    from matchers.geometry import decompose_planar
+
+    parts = decompose_planar(np.array([[0.0, -2.0, 5.0], [2.0, 0.0, -1.0]]))  # 90°, x2
+    assert parts.rotation_deg == pytest.approx(90) and parts.shear == pytest.approx(0)
+    assert (parts.scale_x, parts.scale_y) == pytest.approx((2, 2))
+    assert parts.translation == pytest.approx((5, -1))
+    assert decompose_planar(np.diag([1.0, -1.0, 1.0])).scale_y == pytest.approx(-1)

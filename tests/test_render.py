@@ -85,3 +85,21 @@ def test_fuse_dispatches_and_rejects_unknown_modes():
     )
     with pytest.raises(ValueError, match="unknown fusion mode"):
         render.fuse("sparkles", A, B)
+
+
+def test_the_caption_is_drawn_bottom_left_clear_of_a_viewer_label():
+    black = np.zeros((200, 200, 3), np.uint8)
+    canvas = render.draw_matches(
+        black, black, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 3), np.uint8), text="42"
+    )
+    assert canvas[:60, :100].max() == 0  # where Gradio lays its label chip
+    assert canvas[-40:, :100].max() > 200  # white text, anti-aliased
+
+
+def test_drawn_subset_is_fixed_sorted_and_bounded():
+    assert list(render.drawn_subset(5, 10)) == [0, 1, 2, 3, 4]
+    assert list(render.drawn_subset(5, None)) == [0, 1, 2, 3, 4]
+    chosen = render.drawn_subset(2000, 200)
+    assert len(chosen) == len(set(chosen)) == 200 and (np.diff(chosen) > 0).all()
+    assert np.array_equal(chosen, render.drawn_subset(2000, 200))
+    assert chosen.max() > 1500 and chosen.min() < 500  # spread over all, not the first ones

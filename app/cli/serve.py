@@ -7,6 +7,8 @@ from pathlib import Path
 from annotate.store import DEFAULT_DATABASE
 from matchers.imageio import DEFAULT_MAX_PIXELS
 
+from .common import add_device_option, resolved_device
+
 
 def add_parser(commands) -> None:
     serve = commands.add_parser("serve", help="start the browser app on this machine")
@@ -23,6 +25,7 @@ def add_parser(commands) -> None:
     serve.add_argument(
         "--db", type=Path, default=DEFAULT_DATABASE, help="where landmarks are kept (SQLite)"
     )
+    add_device_option(serve)
     serve.set_defaults(run=run)
 
 
@@ -37,5 +40,6 @@ def run(args) -> int:
         args.concurrency,
         args.max_pixels,
         database=args.db,
+        device=resolved_device(args),
     )
     return 0
