@@ -1,9 +1,10 @@
 """End-to-end time of one pair through the pair pipeline: the matcher alone against the
 two-stage registration (global alignment, matching on the pre-aligned pair, verification).
 
-Both images are resized to fit 640x480 first (aspect kept); timed is ``match_pair`` (image
-loading excluded), the best and the median of ``--runs`` runs, with ``--threads`` torch
-threads. The figure to read is the two-stage time and how many matchings it ran.
+Both images are resized to 640x480 first (up or down, aspect not kept: the pair stays a pair
+and the matcher sees the budget's size). Timed is ``match_pair`` (image loading excluded):
+the best and the median of ``--runs`` runs, with ``--threads`` torch threads. The figure to
+read is the two-stage time and how many matchings it ran.
 
     python bench/registration.py [IMG0 IMG1] [--matcher eloftr-tiny] [--runs 7] [--threads 2]
 """
@@ -28,7 +29,7 @@ def resized(path: Path):
 
     buffer = io.BytesIO()
     image = Image.open(path).convert("RGB")
-    image.thumbnail(SIZE, Image.LANCZOS)
+    image = image.resize(SIZE, Image.LANCZOS)
     image.save(buffer, format="PNG")
     return load_image(buffer.getvalue(), name=path.name)
 

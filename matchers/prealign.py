@@ -40,11 +40,17 @@ IDENTITY_PX = 2.0  # a hypothesis this close to the identity is matched as the p
 # image 0 of one pair against image 1 of another scores 0.07-0.25 with a median ratio of 1.08.
 CONFIDENT_SCORE = 0.15
 CONFIDENT_RATIO = 1.2
-# A planar fit whose warp scores more than this below the best hypothesis's lines the images
-# up worse than the global alignment. Chosen on the validation pairs (SRIF 41-60) and
-# synthetic visible/thermal pairs: right fits score within 0.03 of the hypothesis, wrong
-# ones that beat chance 0.1-0.3 below it.
+# A planar fit whose warp scores more than SCORE_MARGIN, or SCORE_FRACTION of the best
+# hypothesis's score if that is more, below the best hypothesis's lines the images up worse
+# than the global alignment. The hypothesis maximises the score, so even a right fit scores a
+# little under it: within 0.03 on the validation pairs (SRIF 41-60) and synthetic
+# visible/thermal pairs, where wrong fits that beat chance score 0.1-0.3 below it; up to a
+# tenth under it on fine texture under an elastic deformation. Both chosen on those pairs.
 SCORE_MARGIN = 0.04
+SCORE_FRACTION = 0.15
+# Below this best score the global alignment is no better than unrelated images score (see
+# AlignmentHypothesis.score), and it is not shown as a guess.
+GUESS_SCORE = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,7 +93,8 @@ class Candidate:
             self.agreement_px > AGREE_PX
             and self.warp_score is not None
             and self.reference_score is not None
-            and self.warp_score < self.reference_score - SCORE_MARGIN
+            and self.warp_score
+            < self.reference_score - max(SCORE_MARGIN, SCORE_FRACTION * self.reference_score)
         ):
             return (
                 f"its warp lines the images up worse than the global alignment (score "
@@ -125,10 +132,10 @@ class Prealignment:
         candidates: the matchings run, in order.
         chosen: index of the candidate whose matches are kept: the verified one, else the
             plain pair's (None with ``global_only``).
-        global_only: no matching was kept, and the model is planar: the best hypothesis's
-            similarity is the answer, with no local matches (on the validation pairs it
-            lands within 10 px four times in five where the plain pair's unkept fit does
-            almost never).
+        global_only: no matching was kept, the model is planar and the best hypothesis
+            scores at least GUESS_SCORE: its similarity is the answer, with no local matches
+            (on the validation pairs it lands within 10 px four times in five where the
+            plain pair's unkept fit does almost never).
         seconds: stage 1's time.
         confident: the best hypothesis stands out (``confident_alignment``).
     """
@@ -264,7 +271,7 @@ def register(
         )
         found = Prealignment(hypotheses, tuple(candidates), chosen, False, seconds)
         return candidates[chosen].matches, found
-    guess = planar and bool(hypotheses)
+    guess = planar and bool(hypotheses) and hypotheses[0].score >= GUESS_SCORE
     plain = next((i for i, h in enumerate(order) if h is None), None)
     found = Prealignment(
         hypotheses,

@@ -119,21 +119,36 @@ def test_global_alignment_only_when_no_matching_verifies():
     assert views.warped_view(outcome) is not None
 
 
-def test_nothing_confident_says_what_to_try():
-    rng = np.random.default_rng(0)
-    noise0 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
-    noise1 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
-    outcome = match_pair(
-        loaded(noise0, "n0.png"), loaded(noise1, "n1.png"), NoMatches(), MatchSettings("sift")
-    )
+def rings(shape, centre):
+    """Concentric rings: any rotation about their centre lines them up equally well."""
+    ys, xs = np.mgrid[0 : shape[0], 0 : shape[1]]
+    radius = np.hypot(xs - centre[0], ys - centre[1])
+    return (127 + 100 * np.cos(radius / 6.0)).astype(np.uint8)
+
+
+def test_an_ambiguous_alignment_is_shown_as_a_best_guess():
+    image0 = loaded(rings((240, 320), (160, 120)), "r0.png")
+    image1 = loaded(255 - rings((240, 320), (175, 110)), "r1.png")
+    outcome = match_pair(image0, image1, NoMatches(), MatchSettings("sift"))
     assert outcome.global_only and not outcome.prealignment.confident
     assert "not confident: shown is its best guess" in outcome.prealignment.note()
     assert "try another matcher" in outcome.prealignment.note()
     assert "Not registered with confidence" in views.info_markdown(outcome)
-    epipolar = MatchSettings("sift", estimator=EstimatorOptions("fundamental"))
-    outcome = match_pair(loaded(noise0, "n0.png"), loaded(noise1, "n1.png"), NoMatches(), epipolar)
-    assert not outcome.global_only and outcome.prealignment.chosen is not None
-    assert "no matching was kept" in outcome.prealignment.note()
+    centre = warp_points(np.array([[160.0, 120.0]]), outcome.geometry.matrix)
+    np.testing.assert_allclose(centre, [[175.0, 110.0]], atol=2.0)
+
+
+def test_unrelated_images_show_no_guess_and_say_what_to_try():
+    rng = np.random.default_rng(0)
+    noise0 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
+    noise1 = cv2.GaussianBlur(rng.integers(0, 255, (240, 320), np.uint8), (0, 0), 1.0)
+    pair = loaded(noise0, "n0.png"), loaded(noise1, "n1.png")
+    for model in ("affine", "fundamental"):
+        settings = MatchSettings("sift", estimator=EstimatorOptions(model))
+        outcome = match_pair(*pair, NoMatches(), settings)
+        assert not outcome.global_only and outcome.prealignment.chosen is not None
+        assert "no matching was kept" in outcome.prealignment.note()
+        assert "try another matcher" in outcome.prealignment.note()
 
 
 class ShiftedMatches(Matcher):
