@@ -146,7 +146,7 @@ def status_text(outcome: PairOutcome) -> str:
     controls do now."""
     geometry = outcome.geometry
     if outcome.global_only:
-        guess = "" if outcome.prealignment.confident else ", a best guess,"
+        guess = "" if outcome.prealignment.confident else " (a best guess, not confident)"
         return (
             f"⚠ No local matches support the global alignment shown{guess}. Try another "
             "matcher, a higher matching resolution or a lower match threshold, or place a "
