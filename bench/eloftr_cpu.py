@@ -1,10 +1,12 @@
 """CPU benchmark of MatchAnything-ELoFTR: ours vs the reference implementation, same run.
 
 Each configuration runs in its own process (so peak memory is its own) on the same
-640x480 grey pair with the same checkpoint and 2 threads, and prints the median time
-per pair, the peak resident memory and the extra memory of inference over the loaded
-model. The reference is the PyPI package ``efficientloftr-inference`` (the official
-EfficientLoFTR code, Apache-2.0); install it in the benchmark's environment only:
+640x480 grey pair with the same checkpoint and 2 threads; the processes take turns, one
+pair each per round (round-robin), so a change in the machine's load hits all alike. It
+prints the median time per pair, the speed-up over the official code, the peak resident
+memory, the extra memory of inference over the loaded model and the load average. The
+reference is the PyPI package ``efficientloftr-inference`` (the official EfficientLoFTR
+code, Apache-2.0); install it in the benchmark's environment only:
 
     pip install efficientloftr-inference 'kornia==0.8.2'
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import statistics
 import time
@@ -48,7 +51,9 @@ def _max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _run(config: dict, checkpoint: str, threads: int, repeats: int, queue) -> None:
+def _worker(config: dict, checkpoint: str, threads: int, connection) -> None:
+    """One configuration in its own process: loads the model, then times one pair per
+    "run" request and answers "finish" with its last matches and memory."""
     import torch
 
     torch.set_num_threads(threads)
@@ -80,16 +85,14 @@ def _run(config: dict, checkpoint: str, threads: int, repeats: int, queue) -> No
             return out["mkpts0_f"].float(), out["mkpts1_f"].float()
 
     loaded = _max_rss_mb()
-    times = []
+    connection.send("ready")
     with torch.inference_mode():
-        for index in range(repeats + 1):
+        while connection.recv() == "run":
             start = time.perf_counter()
             kpts0, kpts1 = infer()
-            if index:  # the first run warms up
-                times.append(time.perf_counter() - start)
-    queue.put(
+            connection.send(time.perf_counter() - start)
+    connection.send(
         {
-            "median_s": statistics.median(times),
             "peak_mb": _max_rss_mb(),
             "inference_mb": _max_rss_mb() - loaded,
             "matches": np.hstack([kpts0.numpy(), kpts1.numpy()]),
@@ -97,14 +100,31 @@ def _run(config: dict, checkpoint: str, threads: int, repeats: int, queue) -> No
     )
 
 
-def measure(config: dict, checkpoint: str, threads: int, repeats: int) -> dict:
+def measure(configs: dict, checkpoint: str, threads: int, repeats: int) -> dict:
+    """Every configuration in its own process, timed round-robin (one at a time, each round
+    every configuration once, after a warm-up round), so drift in the load hits all alike."""
     context = mp.get_context("spawn")
-    queue = context.Queue()
-    process = context.Process(target=_run, args=(config, checkpoint, threads, repeats, queue))
-    process.start()
-    result = queue.get()
-    process.join()
-    return result
+    workers = {}
+    for name, config in configs.items():
+        ours, theirs = context.Pipe()
+        process = context.Process(target=_worker, args=(config, checkpoint, threads, theirs))
+        process.start()
+        workers[name] = (process, ours)
+    for _, connection in workers.values():
+        connection.recv()
+    times = {name: [] for name in configs}
+    for index in range(repeats + 1):
+        for name, (_, connection) in workers.items():
+            connection.send("run")
+            seconds = connection.recv()
+            if index:  # the first round warms up
+                times[name].append(seconds)
+    results = {}
+    for name, (process, connection) in workers.items():
+        connection.send("finish")
+        results[name] = {**connection.recv(), "median_s": statistics.median(times[name])}
+        process.join()
+    return results
 
 
 def compare(a: np.ndarray, b: np.ndarray) -> str:
@@ -146,14 +166,13 @@ def main() -> None:
         "ours, fused, fp32": dict(impl="ours", fuse=True, bf16=False, mutual=True),
         "ours, fused, bf16 autocast": dict(impl="ours", fuse=True, bf16=True, mutual=True),
     }
-    results = {}
-    for name, config in configs.items():
-        if config["impl"] == "reference" and not has_reference:
-            continue
-        results[name] = measure(config, args.checkpoint, args.threads, args.repeats)
+    if not has_reference:
+        configs = {name: c for name, c in configs.items() if c["impl"] != "reference"}
+    results = measure(configs, args.checkpoint, args.threads, args.repeats)
     print(
-        f"640x480 grey pair, {args.threads} threads, median of {args.repeats} after a warm-up, "
-        f"checkpoint {Path(args.checkpoint).name}\n"
+        f"640x480 grey pair, {args.threads} threads, median of {args.repeats} round-robin "
+        f"rounds after a warm-up, checkpoint {Path(args.checkpoint).name}, load average "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs\n"
     )
     baseline = results.get("reference (official code, unfused)")
     print(

@@ -89,6 +89,21 @@ def test_fine_windows_equal_the_reference(io):
     assert_close(win1, io["a.fine_win1"])
 
 
+def test_fpn_on_windows_equals_the_full_maps(model, io):
+    """The FPN on matched cells' windows only gives the full maps' windows (run b's 233
+    matches, all two cells inside the border)."""
+    coarse = {key: io[f"b.{key}"] for key in ("b_ids", "i_ids", "j_ids")}
+    with torch.inference_mode():
+        _, _, levels = model._encode(io["image0"], io["image1"])
+        expected = fine_windows(*model._fine_maps(levels), coarse, 8)
+        ids_of = (coarse["i_ids"], coarse["j_ids"])
+        for level, ids, full in zip(levels, ids_of, expected, strict=True):
+            windows = model.fine_preprocess.windows(*level, ids * 0, ids // 40, ids % 40)
+            if full.shape[1] == 64:  # image 0: the cell itself, inside the one-pixel ring
+                windows = windows[..., 1:-1, 1:-1]
+            assert_close(windows.flatten(2).transpose(1, 2), full, 1e-5)
+
+
 def test_padding_with_masks_equals_the_reference(model, io):
     padded = [F.pad(io[k], (0, 0, 0, 64)) for k in ("image0", "image1")]
     with torch.inference_mode():
@@ -97,24 +112,30 @@ def test_padding_with_masks_equals_the_reference(model, io):
     torch.testing.assert_close(out["mkpts1_f"], io["c.mkpts1_f"], atol=1e-3, rtol=RTOL)
 
 
-@pytest.mark.parametrize("exact", [False, True], ids=["one-pass", "log-sum-exp"])
 @pytest.mark.parametrize("spread", [1.0, 400.0], ids=["real-like", "one-row-far-off"])
-def test_thresholded_dual_softmax_equals_the_dense_matrix(monkeypatch, exact, spread):
-    """Blocks of 7 rows; with one row ~1000 logits off, the one-pass sums would underflow
-    and the exact log-sum-exp passes take over."""
+def test_thresholded_dual_softmax_equals_the_dense_matrix(monkeypatch, spread):
+    """Blocks of 7 rows; with one row ~1000 logits off, the one-pass column sums underflow
+    and the exact column log-sum-exp takes over for the candidates' columns."""
     monkeypatch.setattr(eloftr_matching, "COARSE_BLOCK", 7 * 250)
+    exact_columns = []
+    column_lse = eloftr_matching._column_lse
+    monkeypatch.setattr(
+        eloftr_matching,
+        "_column_lse",
+        lambda f0, f1, t: exact_columns.append(len(f1)) or column_lse(f0, f1, t),
+    )
     torch.manual_seed(0)
     f0 = torch.randn(300, 16)
     f1 = f0[torch.randperm(300)[:250]] + 0.3 * torch.randn(250, 16)
     f0[7] *= -spread
-    above = eloftr_matching._dual_softmax_above_lse if exact else eloftr_matching.dual_softmax_above
     for threshold in (0.1, 0.01):
-        i, j, value = above(f0, f1, 0.1, threshold)
+        i, j, value = eloftr_matching.dual_softmax_above(f0, f1, 0.1, threshold)
         dense = coarse_confidence(f0.T[None, :, :, None], f1.T[None, :, :, None], 0.1)[0]
         expected = torch.where(dense > threshold)
         assert len(i) > 20
         assert torch.equal(i, expected[0]) and torch.equal(j, expected[1])
         torch.testing.assert_close(value, dense[expected], rtol=1e-4, atol=1e-6)
+    assert bool(exact_columns) == (spread > 1)
 
 
 def test_mutual_check_is_optional(io):

@@ -440,7 +440,10 @@ def test_pipeline_reports_progress_and_shows_certainty(files, pair_files):
     outcome = match_pair(
         *images,
         matcher,
-        MatchSettings("matchanything-roma", estimator=EstimatorOptions("homography")),
+        # as matched: the random-weight fixture's matches are not kept by the verification
+        MatchSettings(
+            "matchanything-roma", estimator=EstimatorOptions("homography"), prealign="none"
+        ),
         progress=lambda fraction, stage: stages.append((fraction, stage)),
     )
     assert [f for f, _ in stages] == sorted(f for f, _ in stages) and stages[-1][0] == 1.0

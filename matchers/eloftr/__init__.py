@@ -11,6 +11,7 @@ which changes the official model's matches:
   - RepVGG branches and the FPN's batch norms fold into single convolutions at load time;
   - the coarse dual softmax runs in blocks and keeps only entries above the threshold, so the
     full (L0, L1) matrix is never held; the fine stage runs in chunks of matches;
+  - with few matched cells the FPN runs on their fine windows only, not the full maps;
   - padded images crop the coarse transformer to the valid cells instead of masking them;
   - an optional fixed gradient-orientation input layer (``"input": "orientation"``, our models);
   - coordinates are mapped back to original-image pixels in one function (``matcher``).

@@ -23,13 +23,13 @@ def coarse_confidence(feat0, feat1, temperature: float) -> torch.Tensor:
 
 
 # Entries of the coarse similarity computed at once by ``dual_softmax_above`` (a block of
-# rows): small enough to stay in cache, large enough to keep the per-block overhead low.
-COARSE_BLOCK = 2**18
+# rows): large enough that the per-operation overhead (and, on a busy CPU, the wait for
+# every thread at each operation) stays small, small enough to stay in the L3 cache.
+COARSE_BLOCK = 2**20
 
 
-# A column sum of exp(S - max S) below this sends ``dual_softmax_above`` to the exact
-# log-sum-exp passes: what underflow drops from it (entries under 1e-38 each) is then no
-# longer negligible.
+# A column sum of exp(S - max S) below this is recomputed exactly by ``dual_softmax_above``:
+# what underflow drops from it (entries under 1e-38 each) is then no longer negligible.
 TINY_SUM = 1e-20
 
 
@@ -43,8 +43,9 @@ def dual_softmax_above(f0: torch.Tensor, f1: torch.Tensor, temperature: float, t
     place and its row sums; the candidates, entries whose row softmax exceeds the threshold
     (a superset: the column softmax is at most 1); the column sums of exp(S - max S so far),
     rescaled whenever the maximum grows. The candidates' column softmax follows at the end.
-    A column whose sum underflows (one far below the best similarity; on real images
-    similarities span under 30) sends the pair to the exact ``_dual_softmax_above_lse``."""
+    A candidate column whose sum underflowed (all of it far below the best similarity, as
+    with random weights) gets its exact log-sum-exp from one more product, of that column
+    only, so the result holds for any spread of the similarity."""
     rows = max(1, COARSE_BLOCK // len(f1))
     top = -math.inf
     col_sum = torch.zeros(1, len(f1), device=f0.device)
@@ -61,35 +62,27 @@ def dual_softmax_above(f0: torch.Tensor, f1: torch.Tensor, temperature: float, t
             col_sum *= math.exp(top - block_top)
             top = block_top
         col_sum += (row_max - top).exp().T @ exp
-    if float(col_sum.min()) < TINY_SUM:
-        return _dual_softmax_above_lse(f0, f1, temperature, threshold)
     i, j, value, row_sum, row_max = (torch.cat(parts) for parts in zip(*found, strict=True))
-    confidence = (value / row_sum) * (value * (row_max - top).exp() / col_sum[0, j])
+    col_soft = value * (row_max - top).exp() / col_sum[0, j]
+    tiny = col_sum[0, j] < TINY_SUM
+    if tiny.any():
+        columns, where = torch.unique(j[tiny], return_inverse=True)
+        lse = _column_lse(f0, f1[columns], temperature)
+        col_soft[tiny] = (value[tiny].log() + row_max[tiny] - lse[where]).exp()
+    confidence = (value / row_sum) * col_soft
     keep = confidence > threshold
     return i[keep], j[keep], confidence[keep]
 
 
-def _dual_softmax_above_lse(f0, f1, temperature: float, threshold: float):
-    """``dual_softmax_above`` in two passes over blocks of rows, for any spread of the
-    similarity: each row's and column's log-sum-exp first, then the entries whose row
-    softmax and then whose confidence exp(2 S - row lse - column lse) exceed the threshold."""
-    rows = max(1, COARSE_BLOCK // len(f1))
-    blocks = range(0, len(f0), rows)
-    row_lse = torch.empty(len(f0), device=f0.device)
-    col_lse = torch.full((len(f1),), -math.inf, device=f0.device)
-    for start in blocks:
-        similarity = coarse_similarity(f0[start : start + rows], f1, temperature)
-        row_lse[start : start + rows] = similarity.logsumexp(dim=1)
-        col_lse = torch.logaddexp(col_lse, similarity.logsumexp(dim=0))
-    log_threshold = math.log(threshold)
-    found = []
-    for start in blocks:
-        similarity = coarse_similarity(f0[start : start + rows], f1, temperature)
-        i, j = torch.where(similarity > row_lse[start : start + rows, None] + log_threshold)
-        log_confidence = 2 * similarity[i, j] - row_lse[i + start] - col_lse[j]
-        keep = log_confidence > log_threshold
-        found.append((i[keep] + start, j[keep], log_confidence[keep].exp()))
-    return tuple(torch.cat(parts) for parts in zip(*found, strict=True))
+def _column_lse(f0: torch.Tensor, f1: torch.Tensor, temperature: float) -> torch.Tensor:
+    """(L1,) log-sum-exp over the rows of the similarity, in blocks of columns."""
+    columns = max(1, COARSE_BLOCK // len(f0))
+    return torch.cat(
+        [
+            coarse_similarity(f0, f1[start : start + columns], temperature).logsumexp(dim=0)
+            for start in range(0, len(f1), columns)
+        ]
+    )
 
 
 def cell_origins(ids: torch.Tensor, width: int, step: int) -> torch.Tensor:

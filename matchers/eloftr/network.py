@@ -142,12 +142,50 @@ class FinePreprocess(nn.Module):
         self.layer1_outconv2 = _refine(d2, d1, conf["leaky"])
 
     def forward(self, coarse: torch.Tensor, x2: torch.Tensor, x1: torch.Tensor) -> torch.Tensor:
-        up = self.layer3_outconv(coarse)
-        up = F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
-        up = self.layer2_outconv2(self.layer2_outconv(x2) + up)
-        up = F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
+        up = F.interpolate(self.layer2_outconv2(self._quarter(coarse, x2)), **UPSAMPLE)
         up = self.layer1_outconv2(self.layer1_outconv(x1) + up)
-        return F.interpolate(up, scale_factor=2.0, mode="bilinear", align_corners=False)
+        return F.interpolate(up, **UPSAMPLE)
+
+    def _quarter(self, coarse: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(self.layer3_outconv(coarse), **UPSAMPLE)
+        return self.layer2_outconv(x2) + up
+
+    def windows(self, coarse, x2, x1, batch, rows, cols) -> torch.Tensor:
+        """``forward``'s output at the full-resolution pixels 8r - 1 .. 8r + 8 (rows and
+        columns) around coarse cells (``rows``, ``cols``) of images ``batch`` (K,), computed
+        on those windows only: (K, C1, 10, 10). Exact for cells at least two cells inside
+        the map, whose windows never reach the borders of any level."""
+        quarter = _crop(self._quarter(coarse, x2), batch, 2 * rows - 4, 2 * cols - 4, 10)
+        up = _upsample_inner(_valid(self.layer2_outconv2, quarter))  # 1/2: 4r - 3 .. 4r + 6
+        half = self.layer1_outconv(_crop(x1, batch, 4 * rows - 3, 4 * cols - 3, 10)) + up
+        return _upsample_inner(_valid(self.layer1_outconv2, half))
+
+
+UPSAMPLE = {"scale_factor": 2.0, "mode": "bilinear", "align_corners": False}
+
+
+def _crop(x: torch.Tensor, batch, top, left, size: int) -> torch.Tensor:
+    """(K, C, size, size) squares of (N, C, H, W) ``x`` at (``top``, ``left``) of images
+    ``batch`` (all inside), channels-last."""
+    offsets = torch.arange(size, device=x.device)
+    rows, cols = top[:, None] + offsets, left[:, None] + offsets
+    return x.permute(0, 2, 3, 1)[batch[:, None, None], rows[:, :, None], cols[:, None, :]].permute(
+        0, 3, 1, 2
+    )
+
+
+def _valid(refine: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``refine`` without its convolutions' padding: each 3x3 convolution trims one pixel."""
+    for layer in refine:
+        is_conv = isinstance(layer, nn.Conv2d)
+        x = F.conv2d(x, layer.weight, layer.bias) if is_conv else layer(x)
+    return x
+
+
+def _upsample_inner(x: torch.Tensor) -> torch.Tensor:
+    """x2 bilinear upsampling of a (K, C, n, n) crop, less the one-pixel rim that the crop's
+    edge changes: (K, C, 2n - 2, 2n - 2), exact for a crop inside the map."""
+    return F.interpolate(x, **UPSAMPLE)[..., 1:-1, 1:-1]
 
 
 def _refine(channels: int, out_channels: int, leaky: float) -> nn.Sequential:
@@ -222,24 +260,84 @@ class ELoFTR(nn.Module):
                 )
         if not 0 < threshold <= 1:
             raise ValueError(f"the coarse threshold must be in (0, 1], got {threshold}")
-        c0, c1, fine0, fine1 = self.encode(image0, image1, mask0, mask1)
+        c0, c1, levels = self._encode(image0, image1, mask0, mask1)
         # Matching always in float32: under bf16 autocast its softmaxes move matches.
         with torch.autocast(c0.device.type, enabled=False):
-            features = (t.float() for t in (c0, c1, fine0, fine1))
-            return self._match_features(*features, threshold, mask0, mask1, mutual)
-
-    def _match_features(self, c0, c1, fine0, fine1, threshold, mask0, mask1, mutual):
-        """Coarse matches of the encoded features, refined by the fine stage in chunks."""
-        out = coarse_matching(c0, c1, self.conf, threshold, mask0, mask1, mutual)
+            out = coarse_matching(
+                c0.float(), c1.float(), self.conf, threshold, mask0, mask1, mutual
+            )
+        windows = self._window_source(levels, out)
         fine = []
         for start in range(0, max(len(out["i_ids"]), 1), FINE_CHUNK):
             chunk = {key: value[start : start + FINE_CHUNK] for key, value in out.items()}
-            win0, win1 = fine_windows(fine0, fine1, chunk, self.conf["fine_window"])
-            result = fine_matching(win0, win1, chunk, self.conf)
+            win0, win1 = windows(start, chunk)
+            with torch.autocast(c0.device.type, enabled=False):
+                result = fine_matching(win0.float(), win1.float(), chunk, self.conf)
             del result["conf_matrix_f"]
             fine.append(result)
         out.update({key: torch.cat([part[key] for part in fine]) for key in fine[0]})
         return out
+
+    def _window_source(self, levels, coarse: dict):
+        """A function (start, chunk) -> fine windows (``fine_windows``) of the chunk of
+        ``coarse`` matches from ``start``. When each image's matched cells are few (at most
+        1/16 of its cells) and two cells inside its border, the FPN runs on their windows
+        only; otherwise on the whole maps, once."""
+        window, ring = self.conf["fine_window"], self.conf["fine_window"] + 2
+        cells = []  # per image: its matched cells (batch, row, column), each match's among them
+        for level, key in zip(levels, ("i_ids", "j_ids"), strict=True):
+            height, width = level[0].shape[2:]
+            ids, inverse = torch.unique(
+                coarse["b_ids"] * height * width + coarse[key], return_inverse=True
+            )
+            place = (ids // (height * width), ids // width % height, ids % width)
+            rows, cols = place[1:]
+            inside = bool(
+                ((rows >= 2) & (rows < height - 2) & (cols >= 2) & (cols < width - 2)).all()
+            )
+            if not inside or len(ids) * 16 > height * width:
+                fine0, fine1 = self._fine_maps(levels)
+                return lambda start, chunk: fine_windows(fine0, fine1, chunk, window)
+            cells.append((place, inverse))
+        per_cell = [
+            torch.cat(
+                [level[2].new_zeros(0, ring * ring, self.conf["block_dims"][0])]
+                + [
+                    self.fine_preprocess.windows(*level, *part).flatten(2).transpose(1, 2)
+                    for part in zip(*(p.split(FINE_CHUNK // 4) for p in place), strict=True)
+                ]
+            )
+            for level, (place, _) in zip(levels, cells, strict=True)
+        ]
+        inner = torch.arange(ring * ring, device=per_cell[0].device).reshape(ring, ring)
+        inner = inner[1:-1, 1:-1].flatten()
+
+        def windows(start: int, chunk: dict):
+            index0, index1 = (inverse[start : start + len(chunk["i_ids"])] for _, inverse in cells)
+            return per_cell[0][index0][:, inner], per_cell[1][index1]
+
+        return windows
+
+    def _fine_maps(self, levels):
+        """Both images' full-resolution FPN maps, in one batch when their shapes agree."""
+        if all(a.shape == b.shape for a, b in zip(*levels, strict=True)):
+            joined = (torch.cat(pair) for pair in zip(*levels, strict=True))
+            return self.fine_preprocess(*joined).chunk(2)
+        return tuple(self.fine_preprocess(*level) for level in levels)
+
+    def _encode(self, image0, image1, mask0=None, mask1=None):
+        """Transformed coarse features c0, c1 (N, C, H/8, W/8) and each image's FPN inputs
+        (coarse / sqrt(C), 1/4 and 1/2 backbone maps), as ``encode``."""
+        if image0.shape == image1.shape:
+            coarse, x2, x1 = self.backbone(torch.cat([image0, image1]))
+            (c0, c1), (x2_0, x2_1), (x1_0, x1_1) = coarse.chunk(2), x2.chunk(2), x1.chunk(2)
+        else:
+            c0, x2_0, x1_0 = self.backbone(image0)
+            c1, x2_1, x1_1 = self.backbone(image1)
+        c0, c1 = self._transform(c0, c1, mask0, mask1)
+        c0, c1 = (torch.nan_to_num(c, nan=0.0) for c in (c0, c1))
+        scale = math.sqrt(c0.shape[1])
+        return c0, c1, ((c0 / scale, x2_0, x1_0), (c1 / scale, x2_1, x1_1))
 
     def encode(self, image0, image1, mask0=None, mask1=None):
         """Coarse and fine features of a batch of pairs.
@@ -252,23 +350,8 @@ class ELoFTR(nn.Module):
             c0, c1 (N, C, H/8, W/8) transformed coarse features; fine0, fine1
             (N, block_dims[0], H, W) fine features.
         """
-        if image0.shape == image1.shape:
-            coarse, x2, x1 = self.backbone(torch.cat([image0, image1]))
-            (c0, c1), (x2_0, x2_1), (x1_0, x1_1) = coarse.chunk(2), x2.chunk(2), x1.chunk(2)
-        else:
-            c0, x2_0, x1_0 = self.backbone(image0)
-            c1, x2_1, x1_1 = self.backbone(image1)
-        c0, c1 = self._transform(c0, c1, mask0, mask1)
-        c0, c1 = (torch.nan_to_num(c, nan=0.0) for c in (c0, c1))
-        scale = math.sqrt(c0.shape[1])
-        if c0.shape == c1.shape and x2_0.shape == x2_1.shape:
-            fine0, fine1 = self.fine_preprocess(
-                torch.cat([c0, c1]) / scale, torch.cat([x2_0, x2_1]), torch.cat([x1_0, x1_1])
-            ).chunk(2)
-        else:
-            fine0 = self.fine_preprocess(c0 / scale, x2_0, x1_0)
-            fine1 = self.fine_preprocess(c1 / scale, x2_1, x1_1)
-        return c0, c1, fine0, fine1
+        c0, c1, levels = self._encode(image0, image1, mask0, mask1)
+        return c0, c1, *self._fine_maps(levels)
 
     def supervised(
         self,
