@@ -1,8 +1,8 @@
 """End-to-end time of one pair through the pair pipeline: the matcher alone against the
 two-stage registration (global alignment, matching on the pre-aligned pair, verification).
 
-Both images are resized to 640x480 first (up or down, aspect not kept: the pair stays a pair
-and the matcher sees the budget's size). Timed is ``match_pair`` (image loading excluded):
+Both images are resized to fit 640x480 first (up or down, aspect kept, so a similarity
+between them stays one). Timed is ``match_pair`` (image loading excluded):
 the best and the median of ``--runs`` runs, with ``--threads`` torch threads. The figure to
 read is the two-stage time and how many matchings it ran.
 
@@ -29,7 +29,8 @@ def resized(path: Path):
 
     buffer = io.BytesIO()
     image = Image.open(path).convert("RGB")
-    image = image.resize(SIZE, Image.LANCZOS)
+    factor = min(SIZE[0] / image.width, SIZE[1] / image.height)
+    image = image.resize((round(image.width * factor), round(image.height * factor)), Image.LANCZOS)
     image.save(buffer, format="PNG")
     return load_image(buffer.getvalue(), name=path.name)
 
