@@ -8,6 +8,8 @@ from pathlib import Path
 
 from matchers.imageio import DEFAULT_MAX_PIXELS
 
+from .lifecycle import ServerLife
+
 
 def parse_auth(text: str | None) -> tuple[str, str] | None:
     """ "user:password" -> ("user", "password"); None -> no login."""
@@ -58,20 +60,29 @@ def launch(
     device: str | None = None,
 ):
     """Start the app and print its URL; returns the Blocks (``block`` False keeps it in
-    the background, for tests). Networks run on ``device`` (None: the CPU)."""
+    the background, for tests; True serves until SIGTERM or SIGINT, then stops cleanly:
+    see ``lifecycle``). Networks run on ``device`` (None: the CPU)."""
     os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+    credentials = parse_auth(auth)
+    check_port(host, port)
+    life = ServerLife()  # also sweeps the scratch folders of killed servers
+    if block:
+        life.catch_signals()  # a stop signal from here on is a clean stop
+    # Gradio's uploads and cache go into the scratch folder too (read when it is imported).
+    os.environ.setdefault("GRADIO_TEMP_DIR", str(life.folder / "gradio"))
+    from annotate.store import DEFAULT_DATABASE
     from matchers.registry import MatcherCache
 
     from .ui import EXAMPLES_DIR, build_demo
 
-    credentials = parse_auth(auth)
-    check_port(host, port)
-    from annotate.store import DEFAULT_DATABASE
-
     database = Path(database or DEFAULT_DATABASE)
     database.parent.mkdir(parents=True, exist_ok=True)
     demo = build_demo(
-        MatcherCache(device=device), max_pixels=max_pixels, host=host, database=database
+        MatcherCache(device=device),
+        max_pixels=max_pixels,
+        host=host,
+        database=database,
+        life=life,
     )
     demo.queue(default_concurrency_limit=concurrency, max_size=64)
     demo.launch(
@@ -92,5 +103,5 @@ def launch(
         flush=True,
     )
     if block:
-        demo.block_thread()
+        life.serve(demo)  # until SIGTERM or SIGINT, then a clean stop
     return demo

@@ -11,10 +11,12 @@ import gradio as gr
 
 from matchers.reconstruction import intrinsics_from_fov
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
-from pretrain.jobs import TrackJob
+from pretrain.jobs import JobCancelled, TrackJob
 from pretrain.scene_inputs import sequence_scene
 from pretrain.tracks import TrackConfig
 
+from .children import Children
+from .lifecycle import ShuttingDown, Stopping
 from .tracks_rerun import RECORDING, write_recording
 from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
 from .viewers import RerunWebViewer, SceneViewer
@@ -38,9 +40,15 @@ class TracksSession:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def add_tracks_tab(scratch: str, host: str) -> None:
+def add_tracks_tab(
+    scratch: str,
+    host: str,
+    stopping: Stopping,
+    children: Children,
+) -> None:
     """Build the tab inside the current Blocks; runs write into folders under ``scratch``
-    and viewers are served on ``host``."""
+    (a failed run's is removed), viewers are served on ``host`` as ``children``, and a run
+    stops once ``stopping`` is set (the server is shutting down)."""
 
     @user_errors
     def on_tracks(
@@ -77,10 +85,25 @@ def add_tracks_tab(scratch: str, host: str) -> None:
             max_frames=int(max_frames) or None,
             recorder=write_recording,
         )
+        try:
+            with stopping.job():
+                return run_session(job, session, progress)
+        except (JobCancelled, ShuttingDown) as error:
+            session.close()
+            raise gr.Error(
+                "The server is stopping: the tracks run was cancelled. Try again once it is back."
+            ) from error
+        except BaseException:
+            session.close()
+            raise
+
+    def run_session(job, session, progress):
         progress(0.0, desc="Reading frames")
-        session.result, summary = job.run(lambda fraction, text: progress(fraction, desc=text))
+        session.result, summary = job.run(
+            lambda fraction, text: progress(fraction, desc=text), cancel=stopping
+        )
         progress(0.97, desc="Starting the rerun viewer")
-        session.viewer = RerunWebViewer(session.folder / RECORDING, host=host)
+        session.viewer = RerunWebViewer(session.folder / RECORDING, children, host=host)
         stats = json.loads((session.folder / "stats.json").read_text())
         files = [str(session.folder / name) for name in (RECORDING, "pairs.npz", "stats.json")]
         frame = (

@@ -18,6 +18,7 @@ from matchers.registry import MatcherCache
 
 from .annotate_tab import add_annotate_tab
 from .evaluate_tab import add_evaluate_tab
+from .lifecycle import ServerLife
 from .match_handlers import MatchHandlers
 from .match_tab import EXAMPLES_DIR, add_match_tab
 from .tracks_tab import add_tracks_tab
@@ -29,12 +30,14 @@ def build_demo(
     examples_dir: Path = EXAMPLES_DIR,
     host: str = "127.0.0.1",
     database: Path = DEFAULT_DATABASE,
+    *,
+    life: ServerLife,
 ) -> gr.Blocks:
     """The app. ``cache`` holds loaded matchers across sessions (one per process); 3D
     views are served by viser on ``host`` (the app's own interface); landmarks are kept
-    in the SQLite ``database``."""
+    in the SQLite ``database``; files go into ``life``'s scratch folder."""
     cache = cache or MatcherCache()
-    scratch = tempfile.TemporaryDirectory(prefix="matchanything-exports-")
+    scratch = tempfile.TemporaryDirectory(prefix="matchanything-exports-", dir=life.folder)
     with gr.Blocks(
         title="MatchAnything Studio", analytics_enabled=False, delete_cache=(900, 3600)
     ) as demo:
@@ -43,7 +46,7 @@ def build_demo(
         file0, file1, status, to_annotate = add_match_tab(handlers, examples_dir)
         annotate0, annotate1 = add_annotate_tab(database, cache, scratch.name)
         add_evaluate_tab(database, cache, scratch.name)
-        add_tracks_tab(scratch.name, host)
+        add_tracks_tab(scratch.name, host, life.stopping, life.children)
 
         to_annotate.click(
             lambda a, b: (

@@ -9,10 +9,8 @@ analytics are disabled in a private config folder, so nothing of the user's is t
 from __future__ import annotations
 
 import atexit
-import ctypes
 import importlib.util
 import os
-import signal
 import socket
 import subprocess
 import tempfile
@@ -26,6 +24,8 @@ import numpy as np
 from matchers.prepare import resize_longest_edge
 from matchers.reconstruction import Scene, horizontal_fov_deg
 from matchers.scene_export import scene_extent
+
+from .children import Children
 
 TEXTURE_MAX_EDGE = 320  # frustum images are downscaled to this for the browser
 
@@ -105,8 +105,11 @@ class SceneViewer:
 class RerunWebViewer:
     """``url`` shows ``recording``; ``close`` ends the servers."""
 
-    def __init__(self, recording: Path, host: str = "127.0.0.1", timeout: float = 30.0):
-        self.config = tempfile.TemporaryDirectory(prefix="matchanything-rerun-")
+    def __init__(
+        self, recording: Path, children: Children, host: str = "127.0.0.1", timeout: float = 30.0
+    ):
+        # beside the recording, inside the app's scratch folder
+        self.config = tempfile.TemporaryDirectory(prefix="rerun-config-", dir=recording.parent)
         env = {**os.environ, "XDG_CONFIG_HOME": self.config.name}
         command = [rerun_binary()]
         subprocess.run(
@@ -114,7 +117,7 @@ class RerunWebViewer:
         )
         self.host = "127.0.0.1" if host == "0.0.0.0" else host
         self.web_port, self.grpc_port = free_port(host), free_port(host)
-        self.process = subprocess.Popen(
+        self.process = children.start(
             [
                 *command,
                 "--serve-web",
@@ -129,7 +132,6 @@ class RerunWebViewer:
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-            preexec_fn=_die_with_parent,
         )
         atexit.register(self.close)
         self._wait(timeout)
@@ -168,12 +170,3 @@ def rerun_binary() -> str:
     if spec is None or not spec.submodule_search_locations:
         raise RuntimeError("rerun-sdk's viewer binary (rerun_cli) is not installed")
     return os.path.join(next(iter(spec.submodule_search_locations)), "rerun")
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: get SIGTERM when the parent dies (Linux prctl)."""
-    PR_SET_PDEATHSIG = 1
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass

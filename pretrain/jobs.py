@@ -18,6 +18,10 @@ from .tracks import TrackConfig, TrackResult, build_tracks
 from .video import read_frames
 
 
+class JobCancelled(RuntimeError):
+    """The job was stopped from outside (its ``cancel`` event was set)."""
+
+
 @dataclass(frozen=True)
 class TrackJob:
     """Everything one sequence needs; picklable, so workers can run it."""
@@ -31,13 +35,24 @@ class TrackJob:
     max_frames: int | None = None
     recorder: Callable[[TrackResult, Path], Path] | None = None  # (result, folder) -> file
 
-    def run(self, progress=None) -> tuple[TrackResult, str]:
+    def run(self, progress=None, cancel=None) -> tuple[TrackResult, str]:
         """Build the tracks, write pairs.npz, stats.json and the recording (``recorder``);
-        the result and a summary line."""
+        the result and a summary line. ``cancel``: anything with ``is_set()`` (a
+        ``threading.Event``); once set, the job raises ``JobCancelled`` at its next step
+        (a matched pair, a stage)."""
+
+        def report(fraction: float, text: str) -> None:
+            if cancel is not None and cancel.is_set():
+                raise JobCancelled(f"{self.source.name}: the tracks job was cancelled")
+            if progress is not None:
+                progress(fraction, text)
+
         frames = read_frames(self.source, self.interval, self.max_frames)
+        report(0.0, "frames read")
         result = build_tracks(
-            frames, create_matcher(self.matcher, **self.matcher_options), self.config, progress
+            frames, create_matcher(self.matcher, **self.matcher_options), self.config, report
         )
+        report(0.96, "writing outputs")
         written = list(write_outputs(result, self.out))
         if self.recorder is not None:
             written.append(self.recorder(result, self.out))
