@@ -22,13 +22,14 @@ from . import project
 from .assist import (
     Prediction,
     compare_annotators,
+    fit_transform,
     leave_one_out,
     outlier_flags,
     predict_partner,
     spread_suggestions,
 )
 from .store import LandmarkStore, StoreError
-from .viewport import Marker, Viewport, nearest_marker, render_view
+from .viewport import Marker, Viewport, fit_overlay, nearest_marker, render_view
 
 QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
 SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes
@@ -54,6 +55,7 @@ class AnnotateSession:
     selected: int | None = None  # landmark id
     suggestions: list = field(default_factory=list)  # rows x0, y0, x1, y1, confidence
     qa_model: str = "affine"
+    contrast: list = field(default_factory=lambda: [(127.5, 255.0), (127.5, 255.0)])  # display
 
     # Pair ---------------------------------------------------------------------
 
@@ -70,6 +72,14 @@ class AnnotateSession:
         self.pending = self.prediction = self.selected = None
         self.suggestions = []
         return f"Opened {pair.name}."
+
+    def open_next_pair(self, store: LandmarkStore) -> str:
+        """Open the project's pair after the open one (the first after the last)."""
+        ids = [pair.id for pair in store.pairs(self.project)] if self.project else []
+        if not ids:
+            raise StoreError("Open a project with pairs first.")
+        after = ids.index(self.pair_id) + 1 if self.pair_id in ids else 0
+        return self.open_pair(store, ids[after % len(ids)])
 
     def _require_pair(self) -> int:
         if self.pair_id is None:
@@ -177,6 +187,10 @@ class AnnotateSession:
     def set_zoom(self, which: int, zoom: float) -> None:
         self.zoom[which] = float(zoom)
 
+    def set_contrast(self, which: int, level: float, window: float) -> None:
+        """The display window of image ``which`` (grey levels 0-255; landmarks unchanged)."""
+        self.contrast[which] = (float(level), float(window))
+
     @staticmethod
     def _number(marks, landmark_id: int) -> int:
         return next(i for i, m in enumerate(marks) if m.id == landmark_id) + 1
@@ -218,6 +232,23 @@ class AnnotateSession:
         x0, y0, x1, y1, _ = self.suggestions.pop(0)
         return self._add(store, x0, y0, x1, y1, annotator, marks)
 
+    def accept_suggestions(self, store: LandmarkStore, annotator: str, picked) -> str:
+        """Add the suggestions labelled in ``picked`` ("S1", "S3", ...) as landmarks and
+        reject the others."""
+        if not self.suggestions:
+            raise StoreError("No suggestion is waiting; press Suggest from matcher first.")
+        marks, *_ = self.points(store)
+        picked = set(picked or ())
+        kept = [row for k, row in enumerate(self.suggestions) if f"S{k + 1}" in picked]
+        for x0, y0, x1, y1, _ in kept:  # one edit each: Undo takes them back one by one
+            store.add(self.pair_id, x0, y0, x1, y1, annotator)
+        rejected = len(self.suggestions) - len(kept)
+        self.suggestions = []
+        return (
+            f"Added {len(kept)} suggestions as landmarks ({len(marks) + len(kept)} now); "
+            f"rejected {rejected}."
+        )
+
     def reject_suggestion(self) -> str:
         if not self.suggestions:
             raise StoreError("No suggestion is waiting.")
@@ -226,10 +257,12 @@ class AnnotateSession:
 
     # What is shown -------------------------------------------------------------------
 
-    def display(self, store: LandmarkStore) -> tuple[np.ndarray, np.ndarray, list[list]]:
-        """(view of image 0, view of image 1, QA table): the landmarks read and the
-        leave-one-out residuals fitted once for both."""
+    def display(self, store: LandmarkStore) -> tuple:
+        """(view of image 0, view of image 1, QA table, fit overlay or None): the landmarks
+        read once; the overlay is image 0 warped by their QA-model fit over image 1."""
         marks, points0, points1 = self.points(store)
+        H = fit_transform(points0, points1, self.qa_model)
+        overlay = None if H is None else fit_overlay(*self.rgb, H)
         residuals = leave_one_out(points0, points1, self.qa_model)
         flags = outlier_flags(residuals)
         table = [
@@ -256,17 +289,17 @@ class AnnotateSession:
                 for i, m in enumerate(marks)
             ]
             markers += [
-                Marker(
-                    row[2 * which], row[2 * which + 1], f"S{k + 1}" if k == 0 else "", "suggestion"
-                )
+                Marker(row[2 * which], row[2 * which + 1], f"S{k + 1}", "suggestion")
                 for k, row in enumerate(self.suggestions)
             ]
             if self.pending is not None and self.pending.which == which:
                 markers.append(Marker(self.pending.x, self.pending.y, "", "pending"))
             if self.prediction is not None and self.pending.which != which:
                 markers.append(Marker(*self.prediction.point, "?", "prediction"))
-            views.append(render_view(self.rgb[which], self.viewport(which), markers))
-        return views[0], views[1], table
+            views.append(
+                render_view(self.rgb[which], self.viewport(which), markers, self.contrast[which])
+            )
+        return views[0], views[1], table, overlay
 
     def compare(self, store: LandmarkStore, first: str, second: str) -> str:
         marks, points0, points1 = self.points(store)

@@ -1,5 +1,6 @@
 """Pure rendering for the Annotate tab: a zoomable view of one image with numbered
-landmark markers, and the mapping of a click in that view back to image pixels.
+landmark markers, the mapping of a click in that view back to image pixels, and the
+live overlay of the landmarks' fit.
 
 A view shows the integer-aligned crop ``[left, left + width) x [top, top + height)`` of
 the original image resized by (sx, sy); a view pixel u has its centre at original
@@ -13,6 +14,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from matchers.geometry import warp_image
+from matchers.prepare import as_rgb
+from matchers.render import blend
 
 VIEW_SIZE = 640  # longest edge of a view, display pixels
 PICK_RADIUS = 10  # display pixels: a click this close to a marker selects it
@@ -70,12 +75,24 @@ class Marker:
     kind: str  # a key of COLOURS
 
 
-def render_view(rgb: np.ndarray, viewport: Viewport, markers: list[Marker]) -> np.ndarray:
-    """(h, w, 3) uint8 view of ``rgb`` with the markers drawn on it."""
+def window_level(image: np.ndarray, level: float = 127.5, window: float = 255.0) -> np.ndarray:
+    """uint8 ``image`` with grey levels [level - window/2, level + window/2] stretched to
+    [0, 255] (the CT/MR window; the defaults leave it as it is)."""
+    low = level - window / 2
+    table = np.clip((np.arange(256) - low) * 255.0 / max(window, 1.0), 0, 255)
+    return cv2.LUT(image, np.round(table).astype(np.uint8))
+
+
+def render_view(
+    rgb: np.ndarray, viewport: Viewport, markers: list[Marker], contrast=(127.5, 255.0)
+) -> np.ndarray:
+    """(h, w, 3) uint8 view of ``rgb`` with the markers drawn on it; ``contrast``: the
+    (level, window) of the display."""
     crop = rgb[
         viewport.top : viewport.top + viewport.height,
         viewport.left : viewport.left + viewport.width,
     ]
+    crop = window_level(np.ascontiguousarray(crop), *contrast)
     magnify = viewport.sx >= 1
     view = cv2.resize(
         crop, viewport.display_size, interpolation=cv2.INTER_NEAREST if magnify else cv2.INTER_AREA
@@ -117,3 +134,16 @@ def nearest_marker(viewport: Viewport, u: float, v: float, points: np.ndarray) -
     distances = np.hypot(shown[:, 0] - u, shown[:, 1] - v)
     best = int(np.argmin(distances))
     return best if distances[best] <= PICK_RADIUS else None
+
+
+def fit_overlay(rgb0: np.ndarray, rgb1: np.ndarray, H_0to1: np.ndarray) -> np.ndarray:
+    """Image 0 warped by ``H_0to1`` (original pixels) and blended half over image 1, at
+    view size: warped straight onto the small grid, so a large image stays quick."""
+    height, width = rgb1.shape[:2]
+    scale = VIEW_SIZE / max(width, height)
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    shift = 0.5 * scale - 0.5  # pixel centres: x' = (x + 0.5) * scale - 0.5
+    to_view = np.array([[scale, 0, shift], [0, scale, shift], [0, 0, 1]])
+    warped = warp_image(as_rgb(rgb0), to_view @ H_0to1, size)
+    fixed = cv2.resize(as_rgb(rgb1), size, interpolation=cv2.INTER_AREA)
+    return blend(warped, fixed, 0.5)

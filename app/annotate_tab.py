@@ -19,11 +19,19 @@ from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import MatchSettings
 
+from .annotate_keys import INSTALL_JS, shortcuts_markdown
 from .ui_common import matcher_label, prealign_radio, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
 )
+
+DEFAULT_PROJECT = "matched-pairs"  # where the Match tab's pairs go when no project is open
+# Brings the Annotate tab forward when a pair arrives in its inbox.
+SHOW_TAB = """(file) => { if (!file) return [];
+  [...document.querySelectorAll('button[role=tab]')]
+    .find((b) => b.innerText.trim() === 'Annotate')?.click();
+  window.scrollTo(0, 0); return []; }"""
 
 
 def annotator_name(typed: str, request) -> str:
@@ -38,8 +46,8 @@ def annotator_name(typed: str, request) -> str:
 
 
 def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
-    """Build the tab inside the current Blocks; returns its two upload fields (the Match
-    tab fills them to annotate the pair it shows)."""
+    """Build the tab inside the current Blocks; returns its two hidden inbox fields: a pair
+    the Match tab puts there is added to the open (or the default) project and opened."""
 
     def projects_update(selected=None):
         with LandmarkStore(database) as store:
@@ -62,7 +70,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def shown(session, message, store):
         """Everything that depends on the session: views, QA table, status."""
         if session.pair_id is None:
-            return session, None, None, [], message
+            return session, None, None, [], None, message
         return session, *session.display(store), message
 
     def edit(action):
@@ -89,6 +97,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 None,
                 None,
                 [],
+                None,
                 f"Project **{name}** is open; add a pair or pick one.",
             )
 
@@ -105,6 +114,9 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def on_add_pair(session, file0, file1, name):
         if not session.project:
             raise gr.Error("Open a project first.")
+        return add_and_open(session, file0, file1, name)
+
+    def add_and_open(session, file0, file1, name):
         if not file0 or not file1:
             raise gr.Error("Upload both images of the pair.")
         with LandmarkStore(database) as store:
@@ -119,12 +131,32 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             )
 
     @user_errors
+    def on_sent_pair(session, file0, file1):
+        """A pair the Match tab sent: added to the open project (or the default one) and
+        opened; the inbox emptied so the same pair can be sent again."""
+        if not file0 or not file1:
+            return (gr.skip(),) * 12
+        session.project = session.project or DEFAULT_PROJECT
+        shown_pair = add_and_open(session, file0, file1, "")
+        return *shown_pair, projects_update(session.project), None, None
+
+    @user_errors
     def on_pick_pair(session, pair_id):
         with LandmarkStore(database) as store:
             if pair_id is None:
                 return (*shown(session, "", store), *annotators_update(store, session))
             message = session.open_pair(store, int(pair_id))
             return (*shown(session, message, store), *annotators_update(store, session))
+
+    @user_errors
+    def on_next_pair(session):
+        with LandmarkStore(database) as store:
+            message = session.open_next_pair(store)
+            return (
+                *shown(session, message, store),
+                pairs_update(store, session.project, session.pair_id),
+                *annotators_update(store, session),
+            )
 
     def on_click(which):
         def clicked(session, typed, evt: gr.SelectData, request: gr.Request):
@@ -141,6 +173,12 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
 
         return run
 
+    def on_busy(matcher_name):
+        """The suggestion buttons off while the matcher runs; what runs, in the status."""
+        name = REGISTRY[matcher_name].display_name
+        off = [gr.Button(interactive=False)] * len(suggestion_buttons)
+        return *off, f"⏳ Matching with {name} for suggestions…"
+
     def on_suggest(session, matcher_name, prealign, progress=gr.Progress()):
         progress(0.1, desc=f"Matching with {REGISTRY[matcher_name].display_name}")
         return edit(
@@ -151,6 +189,14 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             )
         )(session)
 
+    def on_accept_picked(session, typed, chosen, request: gr.Request):
+        name = annotator_name(typed, request)
+        return edit(lambda s, store: s.accept_suggestions(store, name, chosen))(session)
+
+    def picks_update(session):
+        labels = [f"S{k + 1}" for k in range(len(session.suggestions))]
+        return gr.CheckboxGroup(choices=labels, value=labels)
+
     def on_row(session, evt: gr.SelectData):
         return edit(lambda s, store: s.select_row(store, evt.index[0]))(session)
 
@@ -158,6 +204,13 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         def action(session, store, zoom):
             session.set_zoom(which, zoom)
             return f"Image {which} zoomed {zoom:g}x around the last point clicked."
+
+        return edit(action)
+
+    def on_contrast(which):
+        def action(session, store, level, window):
+            session.set_contrast(which, level, window)
+            return f"Image {which} shown with level {level:g}, window {window:g}."
 
         return edit(action)
 
@@ -203,7 +256,9 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 "Import sample projects", scale=0, visible=SAMPLE_DATA.is_dir(), elem_id="samples"
             )
         with gr.Row():
-            pair = gr.Dropdown(label="Pair", choices=[], elem_id="pair", scale=2)
+            with gr.Column(scale=2):
+                pair = gr.Dropdown(label="Pair", choices=[], elem_id="pair")
+                next_pair = gr.Button("Next pair", elem_id="next_pair")
             with gr.Accordion("Add a pair", open=True):
                 with gr.Row():
                     upload0 = gr.File(label="Image 0 (moving)", elem_id="annotate_file0")
@@ -211,7 +266,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 pair_name = gr.Textbox(label="Pair name (default: the file names)")
                 add_pair_button = gr.Button("Add pair", elem_id="add_pair")
         status = gr.Markdown("Open a project to start.", elem_id="annotate_status")
-        views, zooms = [], []
+        views, zooms, contrasts = [], [], []
         with gr.Row():
             for which in (0, 1):
                 with gr.Column():
@@ -224,6 +279,14 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                         )
                     )
                     zooms.append(gr.Slider(1, 16, value=1, step=1, label=f"Zoom image {which}"))
+                    with gr.Accordion(f"Contrast of image {which} (display only)", open=False):
+                        with gr.Row():
+                            contrasts.append(
+                                [
+                                    gr.Slider(0, 255, value=127.5, step=0.5, label="Level"),
+                                    gr.Slider(1, 255, value=255, step=1, label="Window"),
+                                ]
+                            )
         view0, view1 = views
         with gr.Row():
             accept_prediction = gr.Button("Accept prediction", elem_id="accept_prediction")
@@ -231,6 +294,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             cancel = gr.Button("Cancel", elem_id="cancel")
             undo = gr.Button("Undo", elem_id="undo")
             redo = gr.Button("Redo", elem_id="redo")
+        gr.Markdown(shortcuts_markdown(), elem_id="shortcuts")
         with gr.Row():
             with gr.Column(scale=2):
                 table = gr.Dataframe(
@@ -245,6 +309,13 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     label="QA and prediction model",
                     elem_id="qa_model",
                 )
+                overlay = gr.Image(
+                    label="Live fit: image 0 warped by the landmarks' QA model, half over "
+                    "image 1 (from 3 landmarks, 4 for a homography)",
+                    interactive=False,
+                    format="jpeg",
+                    elem_id="fit_overlay",
+                )
             with gr.Column(scale=1):
                 matcher = gr.Dropdown(
                     [(matcher_label(i), n) for n, i in REGISTRY.items()],
@@ -256,6 +327,10 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 with gr.Row():
                     accept_suggestion = gr.Button("Accept S1", elem_id="accept_suggestion")
                     reject_suggestion = gr.Button("Reject S1", elem_id="reject_suggestion")
+                picks = gr.CheckboxGroup(
+                    [], label="Suggestions to accept (untick the wrong ones)", elem_id="picks"
+                )
+                accept_picked = gr.Button("Accept ticked suggestions", elem_id="accept_picked")
                 with gr.Accordion("Compare annotators", open=False):
                     first = gr.Dropdown(label="Annotator A", choices=[])
                     second = gr.Dropdown(label="Annotator B", choices=[])
@@ -275,43 +350,94 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     elem_id="exported",
                 )
 
-        outputs = [session, view0, view1, table, status]
+        outputs = [session, view0, view1, table, overlay, status]
         tab.select(
             lambda s: projects_update(s.project), session, project_name, api_visibility="private"
         )
+        tab.select(None, js=INSTALL_JS, api_visibility="private")
         private = {"api_visibility": "private"}
-        open_button.click(
+        changed = []  # events that change the suggestions, and so the ticks
+        opened = open_button.click(
             on_open_project,
             [session, project_name],
-            [session, project_name, pair, view0, view1, table, status],
+            [session, project_name, pair, view0, view1, table, overlay, status],
             **private,
         )
         samples_button.click(on_samples, session, [project_name, status], **private)
-        add_pair_button.click(
+        added = add_pair_button.click(
             on_add_pair,
             [session, upload0, upload1, pair_name],
             [*outputs, pair, first, second],
             **private,
         )
-        pair.input(on_pick_pair, [session, pair], [*outputs, first, second], **private)
+        inbox = [gr.File(visible=False) for _ in (0, 1)]  # a pair the Match tab sends
+        sent = (
+            inbox[1]
+            .change(None, inbox[1], js=SHOW_TAB, **private)
+            .then(
+                on_sent_pair,
+                [session, *inbox],
+                [*outputs, pair, first, second, project_name, *inbox],
+                **private,
+            )
+        )
+        changed += [opened, added, sent]
+        changed.append(
+            pair.input(on_pick_pair, [session, pair], [*outputs, first, second], **private)
+        )
+        changed.append(
+            next_pair.click(on_next_pair, session, [*outputs, pair, first, second], **private)
+        )
         for which in (0, 1):
             views[which].select(on_click(which), [session, annotator], outputs, **private)
             zooms[which].release(on_zoom(which), [session, zooms[which]], outputs, **private)
+            gr.on(
+                [slider.input for slider in contrasts[which]],  # dragged or typed
+                on_contrast(which),
+                [session, *contrasts[which]],
+                outputs,
+                trigger_mode="always_last",  # a drag redraws for its latest value
+                show_progress="hidden",
+                **private,
+            )
         qa_model.change(on_model, [session, qa_model], outputs, **private)
         for button, method in (
             (accept_prediction, AnnotateSession.accept_prediction),
             (delete, AnnotateSession.delete_selected),
             (accept_suggestion, AnnotateSession.accept_suggestion),
         ):
-            button.click(with_name(method), [session, annotator], outputs, **private)
+            changed.append(
+                button.click(with_name(method), [session, annotator], outputs, **private)
+            )
         cancel.click(edit(lambda s, store: s.cancel()), session, outputs, **private)
         undo.click(edit(lambda s, store: s.undo(store)), session, outputs, **private)
         redo.click(edit(lambda s, store: s.redo(store)), session, outputs, **private)
-        reject_suggestion.click(
-            edit(lambda s, store: s.reject_suggestion()), session, outputs, **private
+        changed.append(
+            reject_suggestion.click(
+                edit(lambda s, store: s.reject_suggestion()), session, outputs, **private
+            )
         )
-        suggest.click(on_suggest, [session, matcher, suggest_prealign], outputs, **private)
+        changed.append(
+            accept_picked.click(on_accept_picked, [session, annotator, picks], outputs, **private)
+        )
+        suggestion_buttons = [suggest, accept_suggestion, reject_suggestion, accept_picked]
+        suggested = suggest.click(on_busy, matcher, [*suggestion_buttons, status], **private).then(
+            on_suggest,
+            [session, matcher, suggest_prealign],
+            outputs,
+            show_progress="minimal",  # the views stay on screen, the progress in the status
+            show_progress_on=status,
+            **private,
+        )
+        suggested.then(
+            lambda: [gr.Button(interactive=True)] * len(suggestion_buttons),
+            None,
+            suggestion_buttons,
+            **private,
+        )
+        for event in [*changed, suggested]:
+            event.then(picks_update, session, picks, **private)
         table.select(on_row, session, outputs, **private)
         compare.click(on_compare, [session, first, second], comparison, **private)
         export.click(on_export, [session, export_format], exported, **private)
-    return upload0, upload1
+    return tuple(inbox)

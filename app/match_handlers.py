@@ -50,6 +50,8 @@ def ui_settings(
     prealign: str = DEFAULT_PREALIGN,
 ) -> MatchSettings:
     """The settings the Match tab's widgets describe (None: the matcher's default)."""
+    if not isinstance(nonrigid, bool):  # an API caller's "false" would read as True
+        raise ValueError(f"nonrigid must be true or false, not {nonrigid!r}")
     options = {"max_matches": int(max_matches or 0) or None}  # 0 or None: all
     if resize_max is not None:
         options["resize_max"] = int(resize_max)
@@ -60,7 +62,7 @@ def ui_settings(
         options,
         EstimatorOptions(model, method, float(threshold)),
         prealign,
-        bool(nonrigid),
+        nonrigid,
     )
 
 
@@ -123,18 +125,30 @@ class MatchHandlers:
         return status, gr.Image(views.for_display(loaded.rgb), label=f"{label} · {size}")
 
     def rendered(
-        self, outcome: PairOutcome, inliers_only, fusion_mode, alpha, tile, same_matches=False
+        self,
+        outcome: PairOutcome,
+        inliers_only,
+        fusion_mode,
+        alpha,
+        tile,
+        same_matches=False,
+        page=True,
     ):
         """The outputs of a result; ``same_matches``: the page's matches and certainty views
-        still show these matches (a re-fit of all of them), so they are not sent again."""
+        still show these matches (a re-fit of all of them), so they are not sent again.
+        The page gets the panels retitled for the model; an API caller (``page`` False)
+        gets the images themselves."""
         same = same_matches and not inliers_only
+        fusion_label, warp_label = views.result_labels(outcome)
+        warped = views.warped_view(outcome)
+        fused = views.fusion_view(outcome, fusion_mode, alpha, tile)
         return (
             outcome,
             views.status_text(outcome),
             views.info_markdown(outcome),
             gr.skip() if same else views.matches_view(outcome, inliers_only),
-            views.warped_view(outcome),
-            views.fusion_view(outcome, fusion_mode, alpha, tile),
+            gr.Image(warped, label=warp_label) if page else warped,
+            gr.Image(fused, label=fusion_label) if page else fused,
             gr.skip() if same_matches else views.certainty_view(outcome),
             transform_json(outcome),
             None,  # a previous export no longer matches: clear it
@@ -189,7 +203,9 @@ class MatchHandlers:
             progress=lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage),
         )
         progress(0.85, desc="Rendering")
-        return self.rendered(outcome, inliers_only, fusion_mode, alpha, tile)
+        return self.rendered(
+            outcome, inliers_only, fusion_mode, alpha, tile, page=from_page(request)
+        )
 
     @reports_errors(no_result)
     def reestimate(
@@ -216,7 +232,8 @@ class MatchHandlers:
         )
         settings = replace(settings, nonrigid=bool(nonrigid))
         refitted = reestimate(outcome, settings)
-        return self.rendered(refitted, inliers_only, fusion_mode, alpha, tile, from_page(request))
+        page = from_page(request)
+        return self.rendered(refitted, inliers_only, fusion_mode, alpha, tile, page, page)
 
     def reestimate_model(
         self,
@@ -299,6 +316,9 @@ class MatchHandlers:
                 f"No 3D interpretation: {result.reason}. Try the fundamental model or more "
                 "matches (a higher resolution or a lower match threshold)."
             )
+        problem = views.baseline_problem(outcome, len(result.scene.points), result.num_inliers)
+        if problem:
+            raise gr.Error(f"{problem}.")
         close_resource(previous)
         viewer = SceneViewer(result.scene, host=self.host)
         detail = f"{len(result.scene.points)} points, {result.num_inliers} pose inliers"

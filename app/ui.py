@@ -52,8 +52,8 @@ def build_demo(
             lambda a, b: (
                 a,
                 b,
-                "The pair is in the Annotate tab's upload fields: open a "
-                "project there and press Add pair.",
+                "The pair is sent to the Annotate tab: it opens there in the open "
+                "project (or in a new project, matched-pairs).",
             ),
             [file0, file1],
             [annotate0, annotate1, status],

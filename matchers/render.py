@@ -105,6 +105,62 @@ def draw_matches(
     return canvas
 
 
+def distinct_colors(count: int) -> np.ndarray:
+    """(count, 3) uint8 RGB of evenly spaced, saturated hues."""
+    hues = np.arange(count, dtype=np.float64) * 180.0 / max(count, 1)
+    hsv = np.stack([hues, np.full(count, 230.0), np.full(count, 255.0)], 1)
+    return cv2.cvtColor(hsv.astype(np.uint8)[None], cv2.COLOR_HSV2RGB)[0]
+
+
+def _draw_lines(panel: np.ndarray, lines: np.ndarray, scale: float, colors) -> None:
+    """Lines a x + b y + c = 0 (original pixels) drawn across a panel shown at ``scale``."""
+    reach = 4 * max(panel.shape[:2]) / scale  # far beyond the panel: cv2 clips
+    for (a, b, c), color in zip(lines, colors, strict=True):
+        norm = np.hypot(a, b)
+        if norm < 1e-12:
+            continue
+        a, b, c = a / norm, b / norm, c / norm
+        foot = np.array([-a * c, -b * c])  # the line's point nearest the origin
+        ends = [(foot + sign * reach * np.array([-b, a]) + 0.5) * scale - 0.5 for sign in (-1, 1)]
+        points = [(round(float(x)), round(float(y))) for x, y in ends]
+        cv2.line(panel, points[0], points[1], color, 1, cv2.LINE_AA)
+
+
+def draw_epipolar(
+    image0: np.ndarray,
+    image1: np.ndarray,
+    kpts0: np.ndarray,
+    kpts1: np.ndarray,
+    F: np.ndarray,
+    *,
+    max_height: int = 720,
+    text: str | None = None,
+) -> np.ndarray:
+    """The pair side by side, each match (N, 2 original pixels, x1^T F x0 = 0) drawn as
+    its point in both images and its epipolar line in the other image, one colour per
+    match: the lines pass through the partner points when F is right."""
+    height = min(max(image0.shape[0], image1.shape[0]), max_height)
+    (left, scale0), (right, scale1) = _fit_height(image0, height), _fit_height(image1, height)
+    left, right = left.copy(), right.copy()
+    kpts0, kpts1 = np.asarray(kpts0, np.float64), np.asarray(kpts1, np.float64)
+    colors = distinct_colors(len(kpts0)).tolist()
+    ones = np.ones((len(kpts0), 1))
+    F = np.asarray(F, np.float64)
+    _draw_lines(right, np.hstack([kpts0, ones]) @ F.T, scale1, colors)  # l1 = F x0
+    _draw_lines(left, np.hstack([kpts1, ones]) @ F, scale0, colors)  # l0 = F^T x1
+    for panel, points, scale in ((left, kpts0, scale0), (right, kpts1, scale1)):
+        for (x, y), color in zip((points + 0.5) * scale - 0.5, colors, strict=True):
+            cv2.circle(panel, (round(x), round(y)), 5, (0, 0, 0), -1, cv2.LINE_AA)
+            cv2.circle(panel, (round(x), round(y)), 4, color, -1, cv2.LINE_AA)
+    canvas = np.full((height, left.shape[1] + _GAP + right.shape[1], 3), 255, np.uint8)
+    canvas[:, : left.shape[1]] = left
+    canvas[:, left.shape[1] + _GAP :] = right
+    if text:
+        (_, text_height), _ = cv2.getTextSize(text, _FONT, 0.6, 1)
+        put_label(canvas, text, (8, canvas.shape[0] - text_height - 10))
+    return canvas
+
+
 def drawn_subset(count: int, limit: int | None, seed: int = 0) -> np.ndarray:
     """Sorted indices of at most ``limit`` of ``count`` items, drawn uniformly at random with
     a fixed seed (the same subset every time); all of them when ``limit`` is None."""

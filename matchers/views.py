@@ -10,13 +10,24 @@ from __future__ import annotations
 import numpy as np
 
 from . import pipeline, render
-from .geometry import PLANAR_MODELS, Geometry, decompose_planar
+from .geometry import (
+    PLANAR_MODELS,
+    EstimatorOptions,
+    Geometry,
+    decompose_planar,
+    fundamental_from_essential,
+)
 from .pipeline import PairOutcome
 from .prepare import as_rgb, resize_longest_edge
 
 DISPLAY_MAX_EDGE = 1280  # longest edge of warps and overlays in the browser
 MATCHES_MAX_HEIGHT = 720
 MATCHES_DRAWN = 200  # lines the matches view draws at most (the data keeps every match)
+EPIPOLAR_DRAWN = 20  # inlier matches the epipolar view draws with their lines
+MIN_SCENE_POINTS = 20  # fewer triangulated points: no usable baseline for a 3D view
+PLANAR_THRESHOLD = 2.0  # px: the homography test of a 3D view (twice its pose fit's: a
+# point's distance counts both axes, an epipolar one only the one across the line)
+PLANAR_SHARE = 0.9  # a homography explaining this share of the pose inliers: planar pair
 THUMBNAIL_HEIGHT = 96  # of an example pair in the gallery
 
 
@@ -45,8 +56,44 @@ def warped_view(outcome: PairOutcome) -> np.ndarray | None:
 
 
 def fusion_view(outcome: PairOutcome, mode: str, alpha: float, tile: int) -> np.ndarray | None:
+    """The fusion overlay of a planar fit; the epipolar lines of an epipolar one (F, E:
+    no single warp to fuse)."""
+    if outcome.geometry.success and outcome.geometry.model not in PLANAR_MODELS:
+        return epipolar_view(outcome)
     params = {"blend": {"alpha": alpha}, "checkerboard": {"tile": int(tile)}}.get(mode, {})
     return for_display(fusion(outcome, mode, **params))
+
+
+def result_labels(outcome: PairOutcome | None) -> tuple[str, str]:
+    """The titles of the fusion and warp panels for this outcome's model."""
+    if outcome is not None and outcome.geometry.model not in PLANAR_MODELS:
+        return (
+            f"Epipolar lines of {EPIPOLAR_DRAWN} inlier matches",
+            "Rectified pair (epipolar lines are rows)",
+        )
+    return "Fusion of warped image 0 and image 1", "Image 0 warped onto image 1"
+
+
+def epipolar_view(outcome: PairOutcome) -> np.ndarray | None:
+    """A fixed sample of inlier matches with their epipolar lines in both images."""
+    geometry = outcome.geometry
+    if not geometry.success or geometry.model in PLANAR_MODELS:
+        return None
+    F = geometry.matrix
+    if geometry.model == "essential":
+        F = fundamental_from_essential(F, outcome.K0, outcome.K1)
+    inliers = outcome.matches.subset(geometry.inliers)
+    drawn = inliers.subset(render.drawn_subset(len(inliers), EPIPOLAR_DRAWN))
+    canvas = render.draw_epipolar(
+        outcome.image0.rgb,
+        outcome.image1.rgb,
+        drawn.kpts0,
+        drawn.kpts1,
+        F,
+        max_height=MATCHES_MAX_HEIGHT,
+        text=f"{len(drawn)} of {len(inliers)} inliers with their epipolar lines",
+    )
+    return for_display(canvas)
 
 
 def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
@@ -56,6 +103,24 @@ def certainty_view(outcome: PairOutcome) -> np.ndarray | None:
         return None
     overlay = for_display(render.certainty_overlay(outcome.image0.rgb, certainty))
     return render.with_legend(overlay, render.legend_colorbar(overlay.shape[1], "certainty"))
+
+
+def baseline_problem(outcome: PairOutcome, scene_points: int, pose_inliers: int) -> str | None:
+    """Why a two-view scene of ``scene_points`` (from ``pose_inliers`` of the essential
+    fit) is no 3D view, or None: a homography explains the matches as well (a planar pair,
+    or one taken from one spot), or too few points are seen under enough parallax."""
+    matches = outcome.matches
+    planar = EstimatorOptions("homography", "magsac", PLANAR_THRESHOLD).fit(
+        matches.kpts0, matches.kpts1
+    )
+    if planar.num_inliers < PLANAR_SHARE * pose_inliers and scene_points >= MIN_SCENE_POINTS:
+        return None
+    return (
+        f"No usable baseline: a homography explains {planar.num_inliers} of the "
+        f"{len(matches)} matches ({pose_inliers} fit the relative pose, {scene_points} "
+        "triangulate with enough parallax). The pair looks planar or taken from one spot; "
+        "a 3D view needs photos of a 3D scene from two places"
+    )
 
 
 def slow_warning(info, matchings: int = 1) -> str | None:
@@ -85,7 +150,7 @@ def info_markdown(outcome: PairOutcome) -> str:
     pre-alignment's account, for the results panel."""
     geometry, image0, image1 = outcome.geometry, outcome.image0, outcome.image1
     lines = [
-        f"**{len(outcome.matches)} matches** with `{outcome.matcher}` in "
+        f"**{len(outcome.matches)} matches** with `{outcome.matcher}` on {outcome.device} in "
         f"{outcome.match_seconds:.2f} s",
     ]
     if outcome.global_only and outcome.prealignment.confident:

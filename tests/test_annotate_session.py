@@ -113,3 +113,52 @@ def test_suggestions_with_rotation_search_say_which_turn_won(tmp_path):
             store, create_matcher("eloftr-tiny"), MatchSettings(prealign="quarter-turns")
         )
     assert "image 0 turned 90° matched best" in message and session.suggestions
+
+
+def test_the_live_overlay_follows_the_landmark_fit(opened, tmp_path):
+    from matchers.geometry import warp_points
+
+    session, store, pair = opened
+    _, _, H = write_pair(tmp_path, 640, 480)  # the fixture's pair again: the same H
+    points0 = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0]])
+    points1 = warp_points(points0, H)
+    for (x0, y0), (x1, y1) in zip(points0[:2], points1[:2], strict=True):
+        store.add(pair, x0, y0, x1, y1, "a")
+    assert session.display(store)[3] is None  # two landmarks: no affine yet
+    store.add(pair, *points0[2], *points1[2], "a")
+    overlay = session.display(store)[3].astype(float)
+    fixed = np.asarray(
+        Image.fromarray(session.rgb[1]).resize(overlay.shape[1::-1], Image.BILINEAR), float
+    )
+    inside = overlay.sum(axis=2) > fixed.sum(axis=2) * 0.4  # where image 0 reaches
+    assert overlay.shape == (480, 640, 3) and inside.mean() > 0.8
+    aligned = np.abs(overlay - fixed)[inside].mean()
+    store.add(pair, 50, 400, 600, 30, "a")  # a wrong landmark drags the fit off
+    off = np.abs(session.display(store)[3].astype(float) - fixed)[inside].mean()
+    assert aligned < 0.5 * off, (aligned, off)
+
+
+def test_window_level_changes_the_display_not_the_landmarks(opened):
+    from annotate.viewport import window_level
+
+    ramp = np.arange(256, dtype=np.uint8)[None]
+    assert np.array_equal(window_level(ramp), ramp)  # the defaults leave it as it is
+    narrow = window_level(ramp, level=50, window=100)
+    assert narrow[0, 0] == 0 and narrow[0, 100] == 255 and abs(int(narrow[0, 50]) - 128) <= 1
+    session, store, pair = opened
+    store.add(pair, 100, 100, 120, 110, "a")
+    before = session.display(store)
+    session.set_contrast(0, 40, 60)
+    after = session.display(store)
+    assert not np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1])
+    assert before[2] == after[2]  # the same landmarks
+
+
+def test_accept_the_ticked_suggestions_and_reject_the_rest(opened):
+    session, store, pair = opened
+    with pytest.raises(StoreError, match="No suggestion"):
+        session.accept_suggestions(store, "a", ["S1"])
+    session.suggestions = [(10.0 * k, 20.0, 30.0, 40.0 + k, 0.9) for k in range(4)]
+    message = session.accept_suggestions(store, "a", ["S1", "S3", "S4"])
+    assert message == "Added 3 suggestions as landmarks (3 now); rejected 1."
+    assert [m.x0 for m in store.landmarks(pair)] == [0.0, 20.0, 30.0] and not session.suggestions

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from helpers import write_pair
 
-from matchers import Matches, create_matcher, load_image, views
+from matchers import Matches, create_matcher, load_image, render, views
 from matchers.base import Matcher
 from matchers.geometry import EstimatorOptions, stretch, warp_points
 from matchers.pipeline import match_pair
@@ -59,11 +59,41 @@ def test_views_are_display_sized_rgb(tmp_path):
     assert both.shape == inliers.shape and not np.array_equal(both, inliers)
 
 
-def test_fundamental_shows_the_rectified_pair_and_no_fusion(tmp_path):
+def test_fundamental_shows_the_rectified_pair_and_its_epipolar_lines(tmp_path):
     outcome = outcome_for(tmp_path, "fundamental")
     assert outcome.geometry.success
     assert views.warped_view(outcome).shape[1] > 800  # two images side by side
-    assert views.fusion_view(outcome, "blend", 0.5, 64) is None
+    fusion_label, warp_label = views.result_labels(outcome)
+    assert warp_label.startswith("Rectified pair") and "Epipolar lines" in fusion_label
+    lines = views.fusion_view(outcome, "blend", 0.5, 64)  # every fusion mode: the lines
+    assert lines is not None and lines.shape[1] > 800
+    assert np.array_equal(lines, views.fusion_view(outcome, "edges", 0.5, 64))
+    plain = render.side_by_side(outcome.image0.rgb, outcome.image1.rgb)[0]
+    assert np.abs(lines.astype(int) - plain).max(axis=2).astype(bool).mean() > 0.01
+    assert views.result_labels(outcome_for(tmp_path))[1] == "Image 0 warped onto image 1"
+
+
+def test_epipolar_lines_pass_through_the_partner_points():
+    """A pure horizontal shift: F = [t]x, epipolar lines are the rows of the points."""
+    image = np.full((100, 200, 3), 40, np.uint8)
+    F = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]], float)  # x1^T F x0 = y0 - y1
+    kpts0 = np.array([[50.0, 30.0]])
+    kpts1 = np.array([[120.0, 30.0]])
+    canvas = render.draw_epipolar(image, image, kpts0, kpts1, F)
+    colour = render.distinct_colors(1)[0]
+    on_line = np.abs(canvas[30].astype(int) - colour).sum(axis=1) < 60  # along row 30
+    assert on_line[5:195].mean() > 0.9 and on_line[213:403].mean() > 0.9  # in both images
+    assert (canvas[60, :200] == 40).all()  # nothing elsewhere
+
+
+def test_the_3d_view_of_a_planar_pair_says_it_has_no_baseline(tmp_path):
+    from app.match_handlers import MatchHandlers
+    from matchers.registry import MatcherCache
+
+    outcome = outcome_for(tmp_path, "fundamental")  # a similarity: one plane, no depth
+    handlers = MatchHandlers(MatcherCache(), 10_000_000, str(tmp_path), "127.0.0.1")
+    with pytest.raises(Exception, match="No usable baseline.*homography explains"):
+        handlers.view3d(outcome, 60, None)
 
 
 class DenseStub(Matcher):

@@ -150,7 +150,7 @@ def test_gpu_memory_is_handed_back_when_a_model_leaves_the_cache(monkeypatch):
 
 
 def test_the_summary_names_the_device():
-    from matchers import create_matcher, load_image
+    from matchers import create_matcher, load_image, views
     from matchers.pipeline import match_pair, reestimate, summary_line
     from matchers.settings import MatchSettings
 
@@ -161,4 +161,5 @@ def test_the_summary_names_the_device():
     outcome = match_pair(*images, create_matcher("sift"), settings)
     assert outcome.device == "cpu"
     assert "(sift on cpu, " in summary_line(outcome)
+    assert "with `sift` on cpu in " in views.info_markdown(outcome)
     assert reestimate(outcome, settings.with_estimator(model="homography")).device == "cpu"

@@ -73,7 +73,7 @@ def test_a_large_rotation_registers_where_the_plain_matcher_fails():
 
 def identity_hypothesis(grey0, grey1, k):
     """Stage 1 finding the identity."""
-    return [AlignmentHypothesis(np.eye(3), 0.0, 0.0, 1.0)]
+    return [AlignmentHypothesis(np.eye(3), 0.3, 0.0, 1.0)]
 
 
 @pytest.mark.parametrize("matcher", ["sift", "matchanything-eloftr"])
