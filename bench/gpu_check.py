@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from roma_cpu import test_pair  # the same pair as the CPU benchmark
 
 from matchers.devices import resolve_device
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT.parent / "shared" / "fixtures" / "reference"
-GRAF = ROOT.parent / "shared" / "data" / "homography" / "graf"
 PAPER_MS = {"ELoFTR": 40, "ROMA": 303}  # MatchAnything, per pair on an RTX 3090
 REDUCED_ROMA = {  # roma_reduced_config.json with the fixtures' 2-block ViT-S/14-width DINOv2
     "vit": {"dim": 384, "depth": 2, "heads": 6},
@@ -108,19 +108,6 @@ def equivalence_roma(device: torch.device) -> list[tuple]:
             matches = matcher.match(*images)
             results.append((label, torch.from_numpy(np.hstack([matches.kpts0, matches.kpts1]))))
     return results
-
-
-def test_pair(width: int, height: int) -> list[np.ndarray]:
-    """graf1 / graf3 as RGB at width x height, or a synthetic textured pair."""
-    import cv2
-
-    if GRAF.is_dir():
-        images = [cv2.imread(str(GRAF / f"graf{i}.png"))[..., ::-1] for i in (1, 3)]
-    else:
-        rng = np.random.default_rng(0)
-        base = cv2.GaussianBlur((rng.random((480, 640, 3)) * 255).astype(np.uint8), (5, 5), 0)
-        images = [base, np.roll(base, 7, axis=1)]
-    return [cv2.resize(im, (width, height), interpolation=cv2.INTER_AREA) for im in images]
 
 
 @torch.inference_mode()

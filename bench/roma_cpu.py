@@ -33,8 +33,9 @@ GRAF = ROOT.parent / "shared" / "data" / "homography" / "graf"
 REFERENCE = {"median_s": 104.0, "sampling_s": 6.75, "peak_mb": 6860.0}
 
 
-def test_pair() -> list[np.ndarray]:
-    """graf1 / graf3 as 640x480 RGB, or a synthetic textured pair when the data is absent."""
+def test_pair(width: int = 640, height: int = 480) -> list[np.ndarray]:
+    """graf1 / graf3 as RGB at width x height, or a synthetic textured pair when the data
+    is absent."""
     import cv2
 
     if GRAF.is_dir():
@@ -43,7 +44,7 @@ def test_pair() -> list[np.ndarray]:
         rng = np.random.default_rng(0)
         base = cv2.GaussianBlur((rng.random((480, 640, 3)) * 255).astype(np.uint8), (5, 5), 0)
         images = [base, np.roll(base, 7, axis=1)]
-    return [cv2.resize(im, (640, 480), interpolation=cv2.INTER_AREA) for im in images]
+    return [cv2.resize(im, (width, height), interpolation=cv2.INTER_AREA) for im in images]
 
 
 def _rss_mb() -> float:
