@@ -1,4 +1,4 @@
-"""Shared fixtures: the development data folder."""
+"""Shared fixtures: the development data folder, the app and a browser page of it."""
 
 from __future__ import annotations
 
@@ -37,3 +37,16 @@ def app_url(app_database):
     demo = launch(port=free_port(), block=False, database=app_database)
     yield demo.local_url
     demo.close()
+
+
+@pytest.fixture
+def page(app_url):
+    """A page of the app at 1280x720 in headless Chromium, offline; fails the test if the
+    page tried to reach anything outside 127.0.0.1. Tests needing another size define
+    their own ``page``."""
+    from helpers import offline_page
+
+    with offline_page(1280, 720) as (page, outside):
+        page.goto(app_url, wait_until="load")
+        yield page
+    assert outside == [], f"the page tried to reach {outside}"

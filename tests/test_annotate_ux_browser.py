@@ -3,20 +3,12 @@ buttons wait for the matcher while the views stay on screen."""
 
 import numpy as np
 import pytest
-from helpers import SCREENSHOTS, offline_page, write_pair
+from helpers import SCREENSHOTS, write_pair
 from test_annotate_browser import click_image, wait_rows, wait_status
 
 from matchers.geometry import warp_points
 
 pytestmark = pytest.mark.browser
-
-
-@pytest.fixture
-def page(app_url):
-    with offline_page(1280, 720) as (page, outside):
-        page.goto(app_url, wait_until="load")
-        yield page
-    assert outside == [], f"the page tried to reach {outside}"
 
 
 def open_pair(page, tmp_path, project_name: str, seed: int = 5):

@@ -3,18 +3,10 @@ pair and the epipolar lines under titles that say so, and a 3D view of a planar 
 says it has no baseline."""
 
 import pytest
-from helpers import SCREENSHOTS, offline_page
+from helpers import SCREENSHOTS
 from test_match_tab_browser import matched, wait_for
 
 pytestmark = pytest.mark.browser
-
-
-@pytest.fixture
-def page(app_url):
-    with offline_page(1280, 720) as (page, outside):
-        page.goto(app_url, wait_until="load")
-        yield page
-    assert outside == [], f"the page tried to reach {outside}"
 
 
 def test_fundamental_shows_rectified_pair_epipolar_lines_and_no_planar_3d(page, tmp_path):

@@ -6,20 +6,12 @@ import re
 import time
 
 import pytest
-from helpers import SCREENSHOTS, offline_page, write_pair
+from helpers import SCREENSHOTS, write_pair
 
 from annotate.project import import_image
 from annotate.store import LandmarkStore
 
 pytestmark = pytest.mark.browser
-
-
-@pytest.fixture
-def page(app_url):
-    with offline_page(1280, 720) as (page, outside):
-        page.goto(app_url, wait_until="load")
-        yield page
-    assert outside == [], f"the page tried to reach {outside}"
 
 
 def wait_for(page, element_id: str, pattern: str, timeout: float = 60_000) -> str:
