@@ -100,6 +100,13 @@ def _tensor(grey: np.ndarray, factor: float, frame: bool):
     return np.dstack([gx * gx - gy * gy, 2 * gx * gy])[keep, keep], D
 
 
+def orientation_field(grey: np.ndarray) -> np.ndarray:
+    """(H, W, 2) float32 orientation field of a (H, W) image at its own resolution, as the
+    levels compare them."""
+    tensor, _ = _tensor(grey, 1.0, frame=False)
+    return _Level.field(tensor, 1.0)
+
+
 def _tensors(grey0, grey1, side: int, ratio: float, frames):
     """Both tensors, image 1 resized to ``side`` (never up) and image 0 to its pixel size."""
     factor1 = min(1.0, side / max(grey1.shape))
@@ -124,7 +131,7 @@ class _Level:
     """
 
     def __init__(self, tensors, factor: float, margin: int | None):
-        self.z0, self.z1 = (self._field(tensor, factor) for tensor, _ in tensors)
+        self.z0, self.z1 = (self.field(tensor, factor) for tensor, _ in tensors)
         self.D0, self.D1 = (
             resize_matrix(z.shape[1] / t.shape[1], z.shape[0] / t.shape[0]) @ D
             for z, (t, D) in zip((self.z0, self.z1), tensors, strict=True)
@@ -141,7 +148,7 @@ class _Level:
         self.pivot0 = np.array([self.z0.shape[1] - 1, self.z0.shape[0] - 1, 2.0]) / 2
 
     @staticmethod
-    def _field(tensor: np.ndarray, factor: float) -> np.ndarray:
+    def field(tensor: np.ndarray, factor: float) -> np.ndarray:
         """(h, w, 2) float32: the tensor area-resized by ``factor``, smoothed, its magnitude
         raised to WEIGHT_POWER."""
         size = (max(2, round(tensor.shape[1] * factor)), max(2, round(tensor.shape[0] * factor)))

@@ -16,20 +16,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .global_align import SIGMA, WEIGHT_POWER, resize_matrix
+from .global_align import orientation_field, resize_matrix
 
 SIDE = 256  # longest side of image 1 at which warps are scored
 FRAME_BAND = 5  # level pixels left out around the warped image's frame
-
-
-def _field(grey: np.ndarray) -> np.ndarray:
-    """(h, w, 2) float32 orientation field: the doubled-angle gradient, smoothed, its
-    magnitude raised to WEIGHT_POWER (as stage 1's)."""
-    smooth = cv2.GaussianBlur(grey, (0, 0), SIGMA)
-    gx, gy = (cv2.Sobel(smooth, cv2.CV_32F, *order) for order in ((1, 0), (0, 1)))
-    tensor = cv2.GaussianBlur(np.dstack([gx * gx - gy * gy, 2 * gx * gy]), (0, 0), 1)
-    magnitude = np.sqrt(tensor[..., 0] ** 2 + tensor[..., 1] ** 2)
-    return tensor / (magnitude ** (1 - WEIGHT_POWER) + 1e-4)[..., None]
 
 
 def warp_score(grey0: np.ndarray, grey1: np.ndarray, matrix: np.ndarray) -> float:
@@ -60,7 +50,7 @@ def warp_score(grey0: np.ndarray, grey1: np.ndarray, matrix: np.ndarray) -> floa
     overlap = cv2.erode(inside, band, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     if not overlap.any():
         return 0.0
-    z0, z1 = _field(warped), _field(small1)
+    z0, z1 = orientation_field(warped), orientation_field(small1)
     numerator = float(np.sum(z0[overlap] * z1[overlap]))
     energy0, energy1 = float(np.sum(z0[overlap] ** 2)), float(np.sum(z1**2))
     return numerator / (np.sqrt(energy0 * energy1) + 1e-12)
