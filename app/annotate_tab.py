@@ -20,7 +20,7 @@ from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import MatchSettings
 
 from .annotate_keys import INSTALL_JS, shortcuts_markdown
-from .ui_common import matcher_label, prealign_radio, user_errors
+from .ui_common import matcher_choices, prealign_radio, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -318,7 +318,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 )
             with gr.Column(scale=1):
                 matcher = gr.Dropdown(
-                    [(matcher_label(i), n) for n, i in REGISTRY.items()],
+                    matcher_choices(),
                     value=DEFAULT_MATCHER,
                     label="Matcher for suggestions",
                 )

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import gradio as gr
 
-from matchers import views
+from matchers import hub, views
 from matchers.export import export_zip, transform_json
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import LoadedImage, load_image
@@ -25,8 +25,9 @@ from matchers.reconstruction import intrinsics_for, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.rotation import TURNS
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
+from matchers.weights import WeightsError
 
-from .ui_common import close_resource, from_page, reports_errors, viewer_link
+from .ui_common import close_resource, from_page, matcher_choices, reports_errors, viewer_link
 from .viewers import SceneViewer
 
 APP_MAX_MATCHES = 2000  # the app's cap on matches (fitted and exported); 0 in the box = all
@@ -325,11 +326,34 @@ class MatchHandlers:
         return "", viewer_link(self.host, viewer.port, detail), viewer
 
 
+def lacks_weights(name: str) -> bool:
+    info = REGISTRY[name]
+    return info.needs_weights and info.missing_weights() is not None
+
+
 def matcher_changed(name):
-    """The note, resolution and threshold that go with a newly chosen matcher."""
+    """The note, resolution and threshold that go with a newly chosen matcher, and the
+    Download button when its weights are missing."""
     info = REGISTRY[name]
     conf = info.default_conf()
-    return views.matcher_note(info), conf["resize_max"], conf["match_threshold"]
+    download = gr.Button(visible=lacks_weights(name))
+    return views.matcher_note(info), conf["resize_max"], conf["match_threshold"], download
+
+
+def download_weights(name, progress=gr.Progress()):
+    """Fetch the files ``name`` lacks, with progress in the page: the status line says what
+    arrived, or why not and the manual route; the choices and the note show the new state."""
+    try:
+        paths = hub.download_matcher(name, lambda fraction, text: progress(fraction, desc=text))
+        text = f"Downloaded {', '.join(path.name for path in paths)}: {name} is ready."
+    except WeightsError as error:
+        text = f"**Error:** {error}"
+    return (
+        text,
+        gr.Dropdown(choices=matcher_choices(), value=name),
+        views.matcher_note(REGISTRY[name]),
+        gr.Button(visible=lacks_weights(name)),
+    )
 
 
 def method_for(model: str, method: str) -> str:

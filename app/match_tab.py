@@ -23,12 +23,14 @@ from .match_handlers import (
     APP_MAX_MATCHES,
     ESTIMATOR,
     MatchHandlers,
+    download_weights,
+    lacks_weights,
     matcher_changed,
     remove_folder,
     show_certainty,
     show_status,
 )
-from .ui_common import close_resource, fov_slider, matcher_label, prealign_radio
+from .ui_common import close_resource, fov_slider, matcher_choices, prealign_radio
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
 APP_MODELS = ("affine", "similarity", "homography", "fundamental")
@@ -101,13 +103,19 @@ def add_match_tab(
                 gallery = example_gallery(pairs) if pairs else None
                 with gr.Accordion("Matching (a change needs a new Match)", open=True):
                     matcher = gr.Dropdown(
-                        [(matcher_label(info), name) for name, info in REGISTRY.items()],
+                        matcher_choices(),
                         value=DEFAULT_MATCHER,
                         label="Matcher",
                         elem_id="matcher",
                     )
                     matcher_note = gr.Markdown(
                         REGISTRY[DEFAULT_MATCHER].description, elem_id="matcher_note"
+                    )
+                    download = gr.Button(
+                        "Download weights",
+                        visible=lacks_weights(DEFAULT_MATCHER),
+                        size="sm",
+                        elem_id="download_weights",
                     )
                     resize = gr.Slider(
                         256,
@@ -242,9 +250,10 @@ def add_match_tab(
     ]
     then_status(
         matcher.change(
-            matcher_changed, matcher, [matcher_note, resize, match_threshold], **private
+            matcher_changed, matcher, [matcher_note, resize, match_threshold, download], **private
         ).then(handlers.flag_stale, matching, status_state, **private)
     )
+    download.click(download_weights, matcher, [status, matcher, matcher_note, download], **private)
     then_status(
         gr.on(
             [resize.release, match_threshold.release, max_matches.input, prealign.input],

@@ -32,6 +32,7 @@ APP_CSS = """
 #examples .fixed-height { min-height: 0; }
 #examples .thumbnail-item { aspect-ratio: auto; height: auto; }
 #examples .thumbnail-item img { height: 64px; object-fit: contain; }
+li[data-testid="dropdown-option"][aria-label*="weights missing"] { opacity: 0.5; }
 #examples .caption-label { position: static; white-space: normal; max-width: 100%;
                            border: none; background: none; }
 """

@@ -12,6 +12,7 @@ import gradio as gr
 
 from matchers.imageio import ImageLoadError
 from matchers.reconstruction import DEFAULT_FOV_DEG
+from matchers.registry import REGISTRY
 from matchers.settings import DEFAULT_PREALIGN
 from matchers.weights import WeightsError
 
@@ -87,6 +88,12 @@ def reports_errors(failed: Callable[[str], tuple]):
 def matcher_label(info) -> str:
     missing = info.needs_weights and info.missing_weights()
     return f"{info.display_name} ({info.kind}{', weights missing' if missing else ''})"
+
+
+def matcher_choices() -> list[tuple[str, str]]:
+    """Every registered matcher as a dropdown choice; a label says when weights are missing
+    (the page's stylesheet greys those out)."""
+    return [(matcher_label(info), name) for name, info in REGISTRY.items()]
 
 
 def fov_slider(label: str) -> gr.Slider:

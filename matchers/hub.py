@@ -192,12 +192,17 @@ def weight_status(matcher: str) -> str:
     return "; ".join(lines)
 
 
-def download_matcher(matcher: str, progress: Progress | None = None) -> list[Path]:
-    """Download every file ``matcher`` still lacks, each from its first source."""
+def lacking(matcher: str) -> list[WeightFile]:
+    """The first source of each file ``matcher`` needs and the cache folder lacks."""
     chosen: dict[str, WeightFile] = {}
     held = set()
     for entry in sources_for(matcher):
         chosen.setdefault(entry.official, entry)
         if status(entry).state != "missing":
             held.add(entry.official)
-    return [download(e.name, progress) for official, e in chosen.items() if official not in held]
+    return [entry for official, entry in chosen.items() if official not in held]
+
+
+def download_matcher(matcher: str, progress: Progress | None = None) -> list[Path]:
+    """Download every file ``matcher`` still lacks, each from its first source."""
+    return [download(entry.name, progress) for entry in lacking(matcher)]

@@ -17,6 +17,7 @@ from .geometry import (
     decompose_planar,
     fundamental_from_essential,
 )
+from .hub import lacking
 from .pipeline import PairOutcome
 from .prepare import as_rgb, resize_longest_edge
 
@@ -138,9 +139,15 @@ def slow_warning(info, matchings: int = 1) -> str | None:
 def matcher_note(info) -> str:
     """What the UI says under the matcher choice: missing weights, else the description
     and, for slow matchers, their CPU cost."""
-    missing = info.missing_weights()
-    if missing:
-        return f"⚠ {missing}"
+    if info.missing_weights():
+        files = " and ".join(
+            f"{entry.official} ({entry.size / 1e6:.0f} MB)" if entry.size else entry.official
+            for entry in lacking(info.name)
+        )
+        return (
+            f"⚠ **Weights missing.** *Download weights* fetches {files}. To place them by "
+            "hand, `matchanything weights status` says where they go."
+        )
     slow = slow_warning(info)
     return info.description + (f"\n\n⏱ {slow}" if slow else "")
 

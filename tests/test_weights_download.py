@@ -302,3 +302,35 @@ def test_app_helpers_report_and_download_what_a_matcher_lacks(server, eloftr_fil
     ]
     assert hub.download_matcher("matchanything-eloftr") == []
     assert "installed" in hub.weight_status("matchanything-eloftr")
+
+
+def test_download_button_in_the_match_tab(server, eloftr_file, page):
+    """The missing matcher is greyed out in the dropdown; choosing it shows the Download
+    button; a click fetches, verifies and installs its weights, and the page says so."""
+    server.files[hub_path("eloftr")] = eloftr_file
+    assert not page.locator("#download_weights").is_visible()  # the default needs nothing
+    page.locator("#matcher input").first.click()
+    missing = page.get_by_role("option", name="weights missing").first
+    assert "MatchAnything-ELoFTR" in missing.inner_text()
+    assert missing.evaluate("e => getComputedStyle(e).opacity") == "0.5"
+    missing.click()
+    page.locator("#download_weights").wait_for(state="visible")
+    page.locator("#download_weights").click()
+    page.get_by_text("matchanything-eloftr is ready").wait_for(timeout=60_000)
+    page.locator("#download_weights").wait_for(state="hidden")
+    assert "weights missing" not in page.locator("#matcher input").first.input_value()
+    assert REGISTRY["matchanything-eloftr"].missing_weights() is None
+
+
+def test_download_button_offline_names_the_manual_route(server, monkeypatch):
+    from app.match_handlers import download_weights
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    status, choices, note, button = download_weights(
+        "matchanything-eloftr", progress=lambda *args, **kwargs: None
+    )
+    assert status.startswith("**Error:** offline") and "put it at" in status
+    assert button.visible and "⚠" in note
+    assert ("MatchAnything-ELoFTR (semi-dense, weights missing)", "matchanything-eloftr") in [
+        tuple(choice) for choice in choices.choices
+    ]
