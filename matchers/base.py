@@ -46,6 +46,16 @@ class Matcher(ABC):
     def __init__(self, **overrides: Any):
         self.conf = merge_conf(self.DEFAULT_CONF, overrides)
 
+    def memory_bytes(self) -> int:
+        """Bytes of the parameters and buffers of the networks this matcher holds (0 for
+        matchers without one)."""
+        modules = [value for value in vars(self).values() if hasattr(value, "named_buffers")]
+        return sum(
+            tensor.numel() * tensor.element_size()
+            for module in modules
+            for tensor in (*module.parameters(), *module.buffers())
+        )
+
     def configured(self, **overrides: Any) -> Matcher:
         """A copy with run-time options changed, sharing any loaded model."""
         rebuilt = sorted(set(overrides) & self.BUILD_KEYS)

@@ -170,8 +170,13 @@ def markdown_table() -> str:
     return "\n".join(lines)
 
 
+MODEL_CACHE_BYTES = 2 * 2**30  # loaded networks kept at most (MatchAnything-ROMA: 1.6 GB)
+
+
 class MatcherCache:
-    """A small thread-safe LRU of loaded matchers, keyed by name and build options.
+    """A small thread-safe LRU of loaded matchers, keyed by name and build options, bounded
+    by ``capacity`` entries and by ``max_bytes`` of network tensors (the newest entry is
+    kept whatever its size).
 
     Run-time options (resolution, thresholds, caps) never reload a model: ``get`` returns
     the loaded matcher ``configured`` with them. A model loads once per key, outside the
@@ -180,8 +185,11 @@ class MatcherCache:
     network run unless a request names one; the resolved device is part of the key.
     """
 
-    def __init__(self, capacity: int = 3, device: str | None = None):
+    def __init__(
+        self, capacity: int = 3, device: str | None = None, max_bytes: int = MODEL_CACHE_BYTES
+    ):
         self.capacity = capacity
+        self.max_bytes = max_bytes
         self.device = device
         self.loads = 0
         self._lock = threading.Lock()
@@ -214,16 +222,34 @@ class MatcherCache:
                 with self._lock:
                     self._items.pop(key, None)
                 future.set_exception(error)
+            else:
+                with self._lock:
+                    self._evict()
         matcher = future.result()
         return matcher.configured(**run_time) if run_time else matcher
 
+    def held_bytes(self) -> int:
+        """Bytes of the networks of the loaded entries."""
+        return sum(self._bytes(future) for future in list(self._items.values()))
+
+    @staticmethod
+    def _bytes(future: Future) -> int:
+        if not future.done() or future.exception() is not None:
+            return 0
+        return future.result().memory_bytes()
+
     def _evict(self) -> None:
-        """Drop the least recently used finished entries beyond ``capacity`` (their models
-        are freed once no request holds them; cached GPU memory is handed back)."""
-        finished = [key for key, future in self._items.items() if future.done()]
+        """Drop the least recently used finished entries beyond ``capacity`` or
+        ``max_bytes``, never the newest (their models are freed once no request holds
+        them; cached GPU memory is handed back)."""
         devices = set()
-        for key in finished[: max(len(self._items) - self.capacity, 0)]:
+        held = self.held_bytes()
+        older = list(self._items.items())[:-1]
+        for key in [key for key, future in older if future.done()]:
+            if len(self._items) <= self.capacity and held <= self.max_bytes:
+                break
             dropped = self._items.pop(key)
+            held -= self._bytes(dropped)
             if dropped.exception() is None:
                 devices.add(str(dropped.result().device))
             del dropped  # no reference left here when the memory is handed back

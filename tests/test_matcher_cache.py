@@ -81,3 +81,18 @@ def test_a_failed_load_is_not_cached(monkeypatch, tmp_path):
     with pytest.raises(WeightsError, match="not found"):
         cache.get("matchanything-eloftr")
     assert cache.loads == 2
+
+
+def test_the_cache_is_bounded_in_bytes_of_loaded_networks():
+    tiny = registry.create_matcher("eloftr-tiny").memory_bytes()
+    assert tiny > 1_000_000 and registry.create_matcher("sift").memory_bytes() == 0
+    cache = MatcherCache(capacity=10, max_bytes=int(1.5 * tiny))
+    first = cache.get("eloftr-tiny")
+    cache.get("sift")
+    assert cache.held_bytes() == tiny  # a classical matcher costs nothing
+    cache.get("eloftr-tiny", fuse_repvgg=False)  # a second network: over the bound
+    assert cache.held_bytes() <= 1.5 * tiny and cache.loads == 3
+    assert cache.get("eloftr-tiny") is not first  # the least recently used network went
+    alone = MatcherCache(max_bytes=1)
+    kept = alone.get("eloftr-tiny")
+    assert alone.get("eloftr-tiny") is kept  # the newest entry stays, whatever its size
