@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import gradio as gr
 
 from matchers import hub, views
+from matchers.base import Cancelled
 from matchers.export import export_zip, transform_json
 from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import LoadedImage, load_image
@@ -27,7 +28,15 @@ from matchers.rotation import TURNS
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 from matchers.weights import WeightsError
 
-from .ui_common import close_resource, from_page, matcher_choices, reports_errors, viewer_link
+from .runs import SessionRuns, stoppable
+from .ui_common import (
+    close_resource,
+    from_page,
+    matcher_choices,
+    reports_errors,
+    session_key,
+    viewer_link,
+)
 from .viewers import SceneViewer
 
 APP_MAX_MATCHES = 2000  # the app's cap on matches (fitted and exported); 0 in the box = all
@@ -103,6 +112,7 @@ class MatchHandlers:
     max_pixels: int
     scratch: str
     host: str
+    runs: SessionRuns = field(default_factory=SessionRuns)
 
     def load(self, path: str | None, which: str) -> LoadedImage:
         if not path:
@@ -155,6 +165,16 @@ class MatchHandlers:
             None,  # a previous export no longer matches: clear it
         )
 
+    def cancel(self, request: gr.Request | None = None) -> str:
+        """The Cancel button: the session's running match stops at its next step."""
+        if self.runs.cancel(session_key(request)):
+            return "⏹ Cancelling: the match stops at its next step…"
+        return "Nothing is running."
+
+    def session_ended(self, request: gr.Request) -> None:
+        """A closed page: its running match stops."""
+        self.runs.cancel(session_key(request))
+
     def starting(self, matcher: str, prealign: str) -> str:
         """The status while a match runs (with the CPU cost of slow matchers)."""
         info = REGISTRY[matcher]
@@ -196,13 +216,27 @@ class MatchHandlers:
             prealign,
         )
         progress(0.15, desc=f"Matching with {REGISTRY[matcher].display_name}")
-        outcome = match_pair(
-            loaded0,
-            loaded1,
-            self.cache.get(matcher, **settings.matcher_options),
-            settings,
-            progress=lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage),
-        )
+        session = session_key(request)
+        flag = self.runs.start(session)
+        try:
+            outcome = match_pair(
+                loaded0,
+                loaded1,
+                self.cache.get(matcher, **settings.matcher_options),
+                settings,
+                progress=stoppable(
+                    lambda fraction, stage: progress(0.15 + 0.7 * fraction, desc=stage), flag
+                ),
+            )
+            if flag.is_set():
+                raise Cancelled("the match was cancelled")
+        except Cancelled:
+            if not from_page(request):
+                raise gr.Error("The match was cancelled.") from None
+            kept = "⏹ **Cancelled.** The results below are still those of the previous match."
+            return (gr.skip(), kept) + (gr.skip(),) * (RESULTS - 1)
+        finally:
+            self.runs.finish(session, flag)
         progress(0.85, desc="Rendering")
         return self.rendered(
             outcome, inliers_only, fusion_mode, alpha, tile, page=from_page(request)

@@ -98,7 +98,11 @@ def add_match_tab(
                     preview1 = gr.Image(
                         label="Image 1", interactive=False, height=160, elem_id="preview1"
                     )
-                match_button = gr.Button("Match", variant="primary", elem_id="match")
+                with gr.Row():
+                    match_button = gr.Button("Match", variant="primary", scale=3, elem_id="match")
+                    cancel_button = gr.Button(
+                        "Cancel", variant="stop", scale=1, min_width=80, elem_id="cancel_match"
+                    )
                 pairs = example_pairs(examples_dir)
                 gallery = example_gallery(pairs) if pairs else None
                 with gr.Accordion("Matching (a change needs a new Match)", open=True):
@@ -296,6 +300,8 @@ def add_match_tab(
     ).then(show_certainty, outcome_state, certainty_image, **private).then(
         show_status, status_state, status, **private
     )
+
+    cancel_button.click(handlers.cancel, None, status, concurrency_limit=None, **private)
 
     # The fit settings re-fit the shown matches at once; a stale result stays flagged.
     refit_inputs = [outcome_state, model, method, threshold, nonrigid, *view_inputs]

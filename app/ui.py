@@ -44,6 +44,7 @@ def build_demo(
         gr.Markdown("## MatchAnything Studio — cross-modality image matching")
         handlers = MatchHandlers(cache, max_pixels, scratch.name, host)
         file0, file1, status, to_annotate = add_match_tab(handlers, examples_dir)
+        demo.unload(handlers.session_ended)
         annotate0, annotate1 = add_annotate_tab(database, cache, scratch.name)
         add_evaluate_tab(database, cache, scratch.name)
         add_tracks_tab(scratch.name, host, life.stopping, life.children)

@@ -60,6 +60,11 @@ def from_page(request: gr.Request | None) -> bool:
     return request is not None and request.headers.get("x-gradio-user") != "api"
 
 
+def session_key(request: gr.Request | None) -> str:
+    """The browser session a request belongs to ("" for direct Python calls)."""
+    return (request.session_hash if request is not None else None) or ""
+
+
 def reports_errors(failed: Callable[[str], tuple]):
     """For a handler with a ``request: gr.Request`` parameter: a failure in a request from
     the page returns ``failed("**Error:** message")``, its outputs with the message for the

@@ -12,6 +12,11 @@ from .types import Matches
 
 Progress = Callable[[float, str], None]  # progress(fraction done, what runs now)
 
+
+class Cancelled(RuntimeError):
+    """A run stopped at its user's request, raised from its progress callback."""
+
+
 COMMON_CONF: Mapping[str, Any] = {
     "resize_max": 1600,  # longest edge of the copy the model sees (None: native resolution)
     "match_threshold": 0.0,  # minimum confidence kept, in [0, 1]

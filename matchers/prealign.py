@@ -250,6 +250,8 @@ def register(
         def report(fraction, stage, index=index):
             progress((index + fraction) / len(order), stage)
 
+        if progress:
+            report(0.0, f"matching {index + 1} of at most {len(order)}")
         candidate = _match(
             matcher,
             (image0, image1),
