@@ -6,9 +6,12 @@ import os
 import socket
 from pathlib import Path
 
+from starlette.middleware import Middleware
+
 from matchers.imageio import DEFAULT_MAX_PIXELS
 
 from .lifecycle import ServerLife
+from .quota import ScratchQuota
 
 
 def parse_auth(text: str | None) -> tuple[str, str] | None:
@@ -59,10 +62,12 @@ def launch(
     block: bool = True,
     database: Path | None = None,
     device: str | None = None,
+    scratch_quota_mb: int = 4096,
 ):
     """Start the app and print its URL; returns the Blocks (``block`` False keeps it in
     the background, for tests; True serves until SIGTERM or SIGINT, then stops cleanly:
-    see ``lifecycle``). Networks run on ``device`` (None: the CPU)."""
+    see ``lifecycle``). Networks run on ``device`` (None: the CPU); uploads that would take
+    the scratch folder past ``scratch_quota_mb`` are refused."""
     os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
     credentials = parse_auth(auth)
     check_port(host, port)
@@ -97,6 +102,11 @@ def launch(
         quiet=True,
         footer_links=["api"],
         css=APP_CSS,
+        app_kwargs={
+            "middleware": [
+                Middleware(ScratchQuota, folder=life.folder, quota_bytes=scratch_quota_mb * 2**20)
+            ]
+        },
     )
     print(
         f"MatchAnything Studio is running at {demo.local_url}  (Ctrl+C to stop); "

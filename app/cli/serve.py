@@ -18,6 +18,12 @@ def add_parser(commands) -> None:
     serve.add_argument("--port", type=int, default=7860)
     serve.add_argument("--auth", metavar="USER:PASSWORD", help="require a login")
     serve.add_argument("--max-upload-mb", type=int, default=200, help="largest accepted upload")
+    serve.add_argument(
+        "--scratch-quota-mb",
+        type=int,
+        default=4096,
+        help="refuse uploads once the scratch folder holds this much",
+    )
     serve.add_argument("--concurrency", type=int, default=2, help="requests computed at once")
     serve.add_argument(
         "--max-pixels", type=int, default=DEFAULT_MAX_PIXELS, help="refuse larger images"
@@ -41,5 +47,6 @@ def run(args) -> int:
         args.max_pixels,
         database=args.db,
         device=resolved_device(args),
+        scratch_quota_mb=args.scratch_quota_mb,
     )
     return 0
