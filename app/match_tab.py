@@ -328,13 +328,13 @@ def add_match_tab(
             **private,
         )
     )
-    for control in (fusion_mode, alpha, tile):
+    for control, api in ((fusion_mode, {"api_name": "fusion"}), (alpha, private), (tile, private)):
         then_status(
             control.change(
                 handlers.fusion,
                 [outcome_state, fusion_mode, alpha, tile],
                 [status_state, fusion_image],
-                **private,
+                **api,
             )
         )
     then_status(

@@ -21,6 +21,7 @@ from .evaluate_tab import add_evaluate_tab
 from .lifecycle import ServerLife
 from .match_handlers import MatchHandlers
 from .match_tab import EXAMPLES_DIR, add_match_tab
+from .sessions import SessionReaper
 from .tracks_tab import add_tracks_tab
 
 
@@ -45,6 +46,8 @@ def build_demo(
         handlers = MatchHandlers(cache, max_pixels, scratch.name, host)
         file0, file1, status, to_annotate = add_match_tab(handlers, examples_dir)
         demo.unload(handlers.session_ended)
+        demo.reaper = SessionReaper(demo)
+        demo.unload(demo.reaper.closed)
         annotate0, annotate1 = add_annotate_tab(database, cache, scratch.name)
         add_evaluate_tab(database, cache, scratch.name)
         add_tracks_tab(scratch.name, host, life.stopping, life.children)

@@ -3,10 +3,11 @@ gradio_client sessions for a while, with its latency per action and its memory a
 files over time. Exits 1 on any failed request, on memory that keeps growing, or on an
 unclean stop (exit status, scratch left).
 
-Each session loops over a fixed mix until the time is up: match an example pair,
-re-estimate (another model), export, and annotate (add a landmark, undo it). The annotate
-tab's endpoints are the page's own (clicks), not API endpoints, so landmarks are written
-through the store into the server's database, as a second annotator's process does.
+Each session loops over a fixed mix until the time is up, one of each per round: match an
+example pair, re-estimate (another model), change the fusion, export, and annotate (add a
+landmark, move it, undo both). The annotate tab's endpoints are the page's own (clicks),
+not API endpoints, so landmarks are written through the store into the server's database,
+as a second annotator's process does.
 
     python bench/load.py [--sessions 4] [--seconds 60] [--matcher sift]
 """
@@ -32,11 +33,13 @@ from pathlib import Path
 from process_stats import Sampler
 
 from annotate.store import LandmarkStore
+from app.sessions import GRACE_S
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "assets" / "examples"
 REQUEST_TIMEOUT_S = 300  # one request at most
 MODELS = ("homography", "similarity", "affine")
+FUSION_MODES = ("checkerboard", "difference", "false_colour", "edges", "blend")
 
 
 def free_port() -> int:
@@ -85,6 +88,7 @@ class Session:
         return (
             ("match", self.match),
             ("reestimate", self.reestimate),
+            ("fusion", self.fusion),
             ("export", lambda: self.call(api_name="/export")),
             ("annotate", self.annotate),
         )
@@ -100,10 +104,18 @@ class Session:
         self.calls += 1
         self.call(model=MODELS[self.calls % len(MODELS)], api_name="/reestimate")
 
+    def fusion(self):
+        mode = FUSION_MODES[self.calls % len(FUSION_MODES)]
+        self.call(fusion_mode=mode, api_name="/fusion")
+
     def annotate(self):
+        """Add a landmark, move it, undo both: the pair is empty again."""
+        annotator = f"load-{self.index}"
         with LandmarkStore(self.database) as store:  # a connection per thread, as per annotator
-            landmark = store.add(self.pair_id, 10, 20, 30, 40, f"load-{self.index}")
-            if not store.undo(self.pair_id) or store.landmarks(self.pair_id):
+            landmark = store.add(self.pair_id, 10, 20, 30, 40, annotator)
+            store.move(landmark, 12, 21, 33, 41, annotator)
+            undone = store.undo(self.pair_id) and store.undo(self.pair_id)
+            if not undone or store.landmarks(self.pair_id):
                 raise RuntimeError(f"undo left landmark {landmark}")
 
 
@@ -177,7 +189,7 @@ def main() -> int:
         sampler.mark("end")
         for session in sessions:
             session.client.close()
-        time.sleep(5)
+        time.sleep(GRACE_S + 10)  # a closed session's state is released after the grace
         sampler.mark("after sessions closed")
         sampler.stop()
         problems = stop_server(server, folder / "tmp")
