@@ -18,7 +18,7 @@ import gradio as gr
 from matchers import hub, views
 from matchers.base import Cancelled
 from matchers.export import export_zip, transform_json
-from matchers.geometry import SUPPORTED_METHODS, EstimatorOptions
+from matchers.geometry import PLANAR_MODELS, SUPPORTED_METHODS, EstimatorOptions
 from matchers.imageio import LoadedImage, load_image
 from matchers.pipeline import PairOutcome, match_pair, reestimate
 from matchers.prealign import HYPOTHESES
@@ -397,6 +397,11 @@ def method_for(model: str, method: str) -> str:
 
 def show_certainty(outcome):
     return gr.Image(visible=outcome is not None and outcome.matches.is_dense)
+
+
+def show_fusion_controls(outcome):
+    """The fusion's mode and sliders, for planar fits (F and E show epipolar lines there)."""
+    return gr.Column(visible=outcome is None or outcome.geometry.model in PLANAR_MODELS)
 
 
 def show_status(text: str):

@@ -28,6 +28,7 @@ from .match_handlers import (
     matcher_changed,
     remove_folder,
     show_certainty,
+    show_fusion_controls,
     show_status,
 )
 from .ui_common import close_resource, fov_slider, matcher_choices, prealign_radio
@@ -185,14 +186,15 @@ def add_match_tab(
                         height=RESULT_HEIGHT,
                         elem_id="warped",
                     )
-                fusion_mode = gr.Radio(
-                    FUSION_MODES, value="blend", label="Fusion mode", elem_id="fusion_mode"
-                )
-                with gr.Row():
-                    alpha = gr.Slider(
-                        0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
+                with gr.Column(elem_id="fusion_controls") as fusion_controls:
+                    fusion_mode = gr.Radio(
+                        FUSION_MODES, value="blend", label="Fusion mode", elem_id="fusion_mode"
                     )
-                    tile = gr.Slider(8, 256, value=64, step=8, label="Checkerboard: tile (px)")
+                    with gr.Row():
+                        alpha = gr.Slider(
+                            0.0, 1.0, value=0.5, step=0.05, label="Blend: opacity of image 0"
+                        )
+                        tile = gr.Slider(8, 256, value=64, step=8, label="Checkerboard: tile (px)")
                 inliers_only = gr.Checkbox(False, label="Inliers only", elem_id="inliers_only")
                 matches_image = gr.Image(
                     label=f"Matches, coloured by confidence (at most {views.MATCHES_DRAWN} drawn)",
@@ -298,8 +300,8 @@ def add_match_tab(
         results,
         api_name="match",
     ).then(show_certainty, outcome_state, certainty_image, **private).then(
-        show_status, status_state, status, **private
-    )
+        show_fusion_controls, outcome_state, fusion_controls, **private
+    ).then(show_status, status_state, status, **private)
 
     cancel_button.click(handlers.cancel, None, status, concurrency_limit=None, **private)
 
@@ -307,7 +309,9 @@ def add_match_tab(
     refit_inputs = [outcome_state, model, method, threshold, nonrigid, *view_inputs]
 
     def refitted(event):  # the re-fit's status, or its error's, unless the result is stale
-        event.then(handlers.refit_status, [status_state, *matching], status, **private)
+        event.then(handlers.refit_status, [status_state, *matching], status, **private).then(
+            show_fusion_controls, outcome_state, fusion_controls, **private
+        )
 
     refitted(
         gr.on(

@@ -1,5 +1,5 @@
 """Tier 4: the fundamental model in the Match tab at 1280x720 in Chromium: the rectified
-pair and the epipolar lines under titles that say so, and a 3D view of a planar pair that
+pair and the epipolar lines under titles that say so, no fusion controls, and a 3D view of a planar pair that
 says it has no baseline."""
 
 import pytest
@@ -12,8 +12,10 @@ pytestmark = pytest.mark.browser
 def test_fundamental_shows_rectified_pair_epipolar_lines_and_no_planar_3d(page, tmp_path):
     matched(page, tmp_path, seed=9)
     assert "Image 0 warped onto image 1" in page.locator("#warped").inner_text()
+    assert page.locator("#fusion_controls").is_visible()
     page.locator("#model").get_by_text("fundamental").click()
     wait_for(page, "info", r"inliers of the fundamental fit", timeout=20_000)
+    page.locator("#fusion_controls").wait_for(state="hidden")  # F and E fuse nothing
     wait_for(page, "warped", "Rectified pair", timeout=10_000)
     wait_for(page, "fusion", "Epipolar lines of 20 inlier matches", timeout=10_000)
     page.wait_for_function(
