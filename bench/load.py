@@ -33,13 +33,13 @@ from pathlib import Path
 from process_stats import Sampler
 
 from annotate.store import LandmarkStore
-from app.sessions import GRACE_S
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "assets" / "examples"
 REQUEST_TIMEOUT_S = 300  # one request at most
 MODELS = ("homography", "similarity", "affine")
 FUSION_MODES = ("checkerboard", "difference", "false_colour", "edges", "blend")
+RELEASE_WAIT_S = 45  # the server frees a closed session's state 30 s after it closes
 
 
 def free_port() -> int:
@@ -189,7 +189,7 @@ def main() -> int:
         sampler.mark("end")
         for session in sessions:
             session.client.close()
-        time.sleep(GRACE_S + 10)  # a closed session's state is released after the grace
+        time.sleep(RELEASE_WAIT_S)
         sampler.mark("after sessions closed")
         sampler.stop()
         problems = stop_server(server, folder / "tmp")
