@@ -34,6 +34,10 @@ class DataConfig:
     depth_warp: DepthWarpConfig = DepthWarpConfig()  # e_d and e_c thresholds
     video: tuple = ()  # {"pairs": pairs.npz (relative to working dir), "frames": under root}
     video_min_matches: int = 20  # tracked matches a video pair needs to be used
+    # aligned modality folders (source iv): {"path": under root, "modalities": [A, B] (its
+    # subfolders, files of equal names), "validation": [scenes held out of training]}
+    paired: tuple = ()
+    paired_split: str = "train"  # scenes the paired source draws: "train" or "validation"
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class StimulusConfig:
         }
     )
     swap: float = 0.5  # chance that the images then exchange roles
+    skip_sources: tuple = ("paired",)  # sources already cross-modal: no stimulus on their pairs
 
 
 @dataclass(frozen=True)

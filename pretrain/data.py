@@ -13,6 +13,7 @@ from .depth import DepthSource, read_scene
 from .homography import HomographySource
 from .mixture import MixtureSampler
 from .pair import TrainPair
+from .paired import build_paired
 from .stimulus import Stimulus
 from .video_source import VideoSource
 
@@ -63,21 +64,29 @@ def build_sources(conf: DataConfig) -> tuple[dict, dict]:
                 for e, v in zip(entries, videos.values(), strict=True)
             ]
         manifest["video_skipped_missing"] = skipped
+    if "paired" in wanted:
+        sources["paired"], manifest["paired"] = build_paired(
+            root, conf.paired, conf.paired_split, conf.crop, conf.homography
+        )
     return sources, manifest
 
 
 class PairFactory:
-    """Draws a pair from the mixture, applies the stimulus, maybe swaps the images."""
+    """Draws a pair from the mixture, applies the stimulus (except to the sources in
+    ``skip_sources``), maybe swaps the images. Every draw comes from the generator passed
+    in, so a step's pairs depend on nothing but its seed."""
 
     def __init__(self, data: DataConfig, stimulus: StimulusConfig):
         sources, self.manifest = build_sources(data)
         weights = {n: w for n, w in data.weights.items() if n in sources}
         self.sampler = MixtureSampler(sources, weights)
         self.stimulus = Stimulus(stimulus.probability, stimulus.weights)
-        self.swap = stimulus.swap
+        self.swap, self.skip = stimulus.swap, set(stimulus.skip_sources)
 
     def __call__(self, rng: np.random.Generator) -> tuple[TrainPair, str]:
-        pair, applied = self.stimulus(self.sampler.sample(rng), rng)
+        pair, applied = self.sampler.sample(rng), "none"
+        if pair.source not in self.skip:
+            pair, applied = self.stimulus(pair, rng)
         if rng.random() < self.swap:
             pair = pair.swapped()
         return pair, applied

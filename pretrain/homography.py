@@ -67,16 +67,26 @@ def pixel_grid(height: int, width: int) -> np.ndarray:
 
 
 def homography_pair(
-    image: np.ndarray, rng: np.random.Generator, size: int, conf: HomographyConfig
+    image: np.ndarray,
+    rng: np.random.Generator,
+    size: int,
+    conf: HomographyConfig,
+    partner: np.ndarray | None = None,
 ) -> TrainPair:
-    """A size x size crop of ``image`` (image 0) and the same source seen through a random
-    homography (image 1), with exact flows both ways."""
+    """A size x size crop of ``image`` (image 0, the source) and the same view seen through a
+    random homography (image 1, the target), with exact flows both ways. Image 1 is warped
+    from ``partner`` when given: an image pixel-aligned with ``image`` (same size, another
+    modality), so the flows hold up to the pair's own alignment."""
     height, width = image.shape[:2]
+    partner = image if partner is None else partner
+    if partner.shape[:2] != (height, width):
+        raise ValueError(f"partner of size {partner.shape[:2]} for an image of {(height, width)}")
     factor = size * rng.uniform(*conf.context) / min(height, width)
-    resized = cv2.resize(
-        image,
-        (max(size, round(width * factor)), max(size, round(height * factor))),
-        interpolation=cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR,
+    shape = (max(size, round(width * factor)), max(size, round(height * factor)))
+    interpolation = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
+    resized = cv2.resize(image, shape, interpolation=interpolation)
+    warped = (
+        resized if partner is image else cv2.resize(partner, shape, interpolation=interpolation)
     )
     rh, rw = resized.shape[:2]
     ox, oy = rng.integers(0, rw - size + 1), rng.integers(0, rh - size + 1)
@@ -89,7 +99,7 @@ def homography_pair(
             break
     crop_to_source = np.array([[1, 0, ox], [0, 1, oy], [0, 0, 1]], float)
     source_to_1 = H @ np.linalg.inv(crop_to_source)
-    image1 = cv2.warpPerspective(resized, source_to_1, (size, size), flags=cv2.INTER_LINEAR)
+    image1 = cv2.warpPerspective(warped, source_to_1, (size, size), flags=cv2.INTER_LINEAR)
     H_inv = np.linalg.inv(H)
     flow1 = inside(apply_homography(H_inv, grid).astype(np.float32), (size, size))
     in_source = apply_homography(np.linalg.inv(source_to_1), grid)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -113,8 +114,6 @@ def test_train_cli_resumes_from_the_saved_step(tmp_path):
 
 
 def test_variant_configs_override_their_base(tmp_path):
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1] / "configs" / "train"
     tiny = load_config(root / "tiny.json")
     ablation = load_config(root / "tiny-no-stimulus.json")
@@ -131,6 +130,38 @@ def test_variant_configs_override_their_base(tmp_path):
     assert full.model == {} and full.run.device == "cuda"
     with pytest.raises(ValueError, match="unknown"):
         load_config(root / "tiny.json", {"optim": {"stepz": 3}})
+
+
+def test_side_by_side_configs_differ_only_in_what_they_compare():
+    root = Path(__file__).resolve().parents[1]
+    configs = root / "configs" / "train"
+    shipped = root / "assets" / "eloftr_tiny"
+    shipped_steps = sum(
+        json.loads((folder / "train_config.json").read_text())["optim"]["steps"]
+        for folder in (shipped / "stage1", shipped)
+    )
+    long = load_config(configs / "tiny-orientation-long.json")
+    assert long.optim.steps >= 5 * shipped_steps and long.run.checkpoint_every <= 100
+    assert long.model == load_config(configs / "tiny-orientation.json").model
+    assert "paired" not in long.data.weights
+    inputs = {}
+    for name in ("orientation", "selfsim", "both"):
+        paired = load_config(configs / f"tiny-paired-{name}.json")
+        assert paired.optim == long.optim and paired.run == long.run  # the same budget
+        assert paired.stimulus == long.stimulus
+        assert paired.data.weights["paired"] > 0 and paired.data.paired
+        assert {**paired.model, "input": "orientation"} == long.model
+        inputs[name] = paired.model["input"]
+        # apart from the paired source and the weight it takes, the same data
+        keep = {"weights", "paired"}
+        assert {k: v for k, v in vars(paired.data).items() if k not in keep} == {
+            k: v for k, v in vars(long.data).items() if k not in keep
+        }
+    assert inputs == {
+        "orientation": "orientation",
+        "selfsim": "self_similarity",
+        "both": "orientation+self_similarity",
+    }
 
 
 def test_train_starts_from_given_weights_and_refuses_other_architectures(tmp_path, capsys):

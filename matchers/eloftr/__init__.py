@@ -13,7 +13,9 @@ which changes the official model's matches:
     full (L0, L1) matrix is never held; the fine stage runs in chunks of matches;
   - with few matched cells the FPN runs on their fine windows only, not the full maps;
   - padded images crop the coarse transformer to the valid cells instead of masking them;
-  - an optional fixed gradient-orientation input layer (``"input": "orientation"``, our models);
+  - optional fixed input layers (our models): the gradient-orientation field
+    (``"input": "orientation"``), MIND-style self-similarity (``"self_similarity"``), or both
+    stacked (``"orientation+self_similarity"``);
   - coordinates are mapped back to original-image pixels in one function (``matcher``).
 
 Modules: ``backbone`` (RepVGG, input layers), ``network`` (transformer, FPN, the model),

@@ -1,7 +1,10 @@
 """ELoFTR's backbone: RepVGG-A1 stages 0-3 on a one-channel image (1/2, 1/4, 1/8), with an
-optional fixed gradient-orientation input layer in front (our models)."""
+optional fixed input layer in front (our models): the gradient-orientation field, MIND-style
+self-similarity, or both stacked."""
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -101,7 +104,85 @@ class OrientationField(nn.Module):
         return torch.stack([magnitude, cos2, sin2], dim=1) * scale
 
 
-INPUT_LAYERS = {"grey": (nn.Identity, 1), "orientation": (OrientationField, 3)}
+class SelfSimilarity(nn.Module):
+    """A fixed, parameter-free input layer after MIND (Heinrich et al. 2012, "MIND: Modality
+    independent neighbourhood descriptor"): for each pixel x and neighbour offset r, the
+    patch distance D_r = G * (I - I(. + r))^2 (G the 5x5 binomial patch weight, I smoothed by
+    it too), divided by the local variance V = mean_r D_r, as exp(-D_r / V) normalised so
+    that the largest channel is 1. Differences are squared, so contrast inversion leaves it
+    unchanged, and V cancels any locally linear intensity change (a monotonic remap).
+
+    The neighbourhood is the 2D six-neighbourhood: 1 px at 60 deg steps, interpolated
+    bilinearly. MIND's 2D four-neighbourhood cannot tell an edge at 45 deg from a flat patch
+    (its four distances are equal for both); six directions encode every edge angle. As in
+    MIND, V is floored at 1e-3 of its image mean, so flat images stay finite."""
+
+    def __init__(self):
+        super().__init__()
+        gauss = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+        angles = [k * math.pi / 3 for k in range(6)]
+        shifts = torch.stack([_shift_kernel(math.cos(a), math.sin(a)) for a in angles])
+        self.register_buffer("smooth", torch.outer(gauss, gauss)[None, None], persistent=False)
+        self.register_buffer("shifts", shifts[:, None], persistent=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """(N, 1, H, W) grey in [0, 1] -> (N, 6, H, W) in (0, 1], in float32 under autocast
+        too (the ratio D / V of small squared differences needs it)."""
+        with torch.autocast(image.device.type, enabled=False):
+            return self._descriptor(image.float())
+
+    def _descriptor(self, image: torch.Tensor) -> torch.Tensor:
+        smooth = F.conv2d(F.pad(image, (2, 2, 2, 2), mode="replicate"), self.smooth)
+        shifted = F.conv2d(F.pad(smooth, (1, 1, 1, 1), mode="replicate"), self.shifts)
+        squared = (smooth - shifted) ** 2
+        patch = self.smooth.expand(6, 1, 5, 5)
+        distance = F.conv2d(F.pad(squared, (2, 2, 2, 2), mode="replicate"), patch, groups=6)
+        variance = distance.mean(dim=1, keepdim=True)
+        floor = 1e-3 * variance.mean(dim=(1, 2, 3), keepdim=True) + 1e-12
+        variance = torch.maximum(variance, floor)
+        return torch.exp(-(distance - distance.amin(dim=1, keepdim=True)) / variance)
+
+
+def _shift_kernel(dx: float, dy: float) -> torch.Tensor:
+    """3x3 kernel whose correlation samples the image at (x + dx, y + dy), |dx|, |dy| <= 1,
+    bilinearly."""
+    taps = torch.tensor([-1.0, 0.0, 1.0])
+    return torch.outer((1 - (taps - dy).abs()).clamp(min=0), (1 - (taps - dx).abs()).clamp(min=0))
+
+
+class StackedInputs(nn.Module):
+    """Several input layers' channels, concatenated in order."""
+
+    def __init__(self, layers: list[nn.Module]):
+        super().__init__()
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return torch.cat([layer(image) for layer in self.layers], dim=1)
+
+
+# name -> (layer, channels); the model config's "input" names one, or several joined by "+".
+INPUT_LAYERS = {
+    "grey": (nn.Identity, 1),
+    "orientation": (OrientationField, 3),
+    "self_similarity": (SelfSimilarity, 6),
+}
+
+
+def input_layer(name: str) -> tuple[nn.Module, int]:
+    """The input layer ``name`` names ("orientation+self_similarity": both, stacked) and its
+    channel count."""
+    parts = name.split("+")
+    unknown = [p for p in parts if p not in INPUT_LAYERS]
+    if unknown:
+        raise ValueError(
+            f"unknown input {name!r}; known: {sorted(INPUT_LAYERS)}, or several joined by '+'"
+        )
+    if len(parts) == 1:
+        layer, channels = INPUT_LAYERS[name]
+        return layer(), channels
+    layers = [INPUT_LAYERS[p][0]() for p in parts]
+    return StackedInputs(layers), sum(INPUT_LAYERS[p][1] for p in parts)
 
 
 class Backbone(nn.Module):
@@ -109,11 +190,8 @@ class Backbone(nn.Module):
 
     def __init__(self, conf: dict):
         super().__init__()
-        if conf["input"] not in INPUT_LAYERS:
-            raise ValueError(f"unknown input {conf['input']!r}; known: {sorted(INPUT_LAYERS)}")
-        layer, channels = INPUT_LAYERS[conf["input"]]
+        self.input, channels = input_layer(conf["input"])
         dims, blocks = conf["block_dims"], conf["stage_blocks"]
-        self.input = layer()
         self.layer0 = RepVGGBlock(channels, dims[0], stride=2)
         self.layer1 = _stage(dims[0], dims[0], blocks[1], stride=1)
         self.layer2 = _stage(dims[0], dims[1], blocks[2], stride=2)

@@ -18,7 +18,7 @@ from .matching import cell_origins, coarse_confidence, coarse_matching, fine_mat
 OFFICIAL_OFFSET = 3.5
 
 MODEL_CONF: dict[str, Any] = {
-    "input": "grey",  # what layer 0 sees: "grey" (official) or "orientation" (see below)
+    "input": "grey",  # layer 0's input: "grey" (official), "orientation", "self_similarity", "a+b"
     "block_dims": (64, 128, 256),  # channels at 1/2, 1/4, 1/8
     "stage_blocks": (1, 2, 4, 14),  # RepVGG blocks in layers 0-3 (A1 without stage 4)
     "d_model": 256,  # coarse feature width
