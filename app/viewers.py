@@ -2,21 +2,21 @@
 reconstructed ``Scene`` in viser, frustums textured by their images, a GUI for the point
 size and a reprojection-error filter) and rerun's bundled web viewer for a recording.
 
-The ``rerun`` command serves the viewer page and the recording (gRPC proxy) on two ports;
-analytics are disabled in a private config folder, so nothing of the user's is touched.
+The ``rerun`` command serves its viewer's files and the recording (gRPC proxy) on two ports;
+its analytics are disabled in a private config folder, so nothing of the user's is touched.
+The browser gets the viewer from ``rerun_page``, which keeps it from contacting anything else.
 """
 
 from __future__ import annotations
 
 import atexit
+import http.client
 import importlib.util
 import os
 import socket
 import subprocess
 import tempfile
 import time
-import urllib.parse
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,7 @@ from matchers.reconstruction import Scene, horizontal_fov_deg
 from matchers.scene_export import scene_extent
 
 from .children import Children
+from .rerun_page import ViewerPage
 
 TEXTURE_MAX_EDGE = 320  # frustum images are downscaled to this for the browser
 
@@ -103,7 +104,7 @@ class SceneViewer:
 
 
 class RerunWebViewer:
-    """``url`` shows ``recording``; ``close`` ends the servers."""
+    """``url`` shows ``recording`` offline; ``close`` ends the servers."""
 
     def __init__(
         self, recording: Path, children: Children, host: str = "127.0.0.1", timeout: float = 30.0
@@ -133,29 +134,42 @@ class RerunWebViewer:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
+        self.page: ViewerPage | None = None
         atexit.register(self.close)
         self._wait(timeout)
+        self.page = ViewerPage(
+            f"http://{self.host}:{self.web_port}",
+            f"rerun+http://{self.host}:{self.grpc_port}/proxy",
+            host,
+        )
 
     @property
     def url(self) -> str:
-        source = f"rerun+http://{self.host}:{self.grpc_port}/proxy"
-        return f"http://{self.host}:{self.web_port}/?url={urllib.parse.quote(source, safe='')}"
+        return f"http://{self.host}:{self.page.port}/"
 
     def _wait(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError("the rerun viewer exited at start")
+            # http.client, not urllib: no proxy from the environment is ever asked
+            probe = http.client.HTTPConnection(self.host, self.web_port, timeout=1)
             try:
-                urllib.request.urlopen(f"http://{self.host}:{self.web_port}/", timeout=1)
+                probe.request("GET", "/")
+                probe.getresponse()
                 return
             except OSError:
                 time.sleep(0.3)
+            finally:
+                probe.close()
         self.close()
         raise RuntimeError(f"the rerun viewer did not start within {timeout:.0f} s")
 
     def close(self) -> None:
         """End the viewer (also at interpreter exit, and if this process dies)."""
+        if self.page is not None:
+            self.page.close()
+            self.page = None
         if self.process.poll() is None:
             self.process.terminate()
             self.process.wait(timeout=10)
