@@ -33,6 +33,8 @@ from .viewport import Marker, Viewport, fit_overlay, nearest_marker, render_view
 
 QA_COLUMNS = ["#", "x0", "y0", "x1", "y1", "LOO residual (px)", "outlier", "annotator"]
 SUGGESTIONS = 10  # how many matches "suggest from matcher" proposes
+ZOOM_RANGE = (1.0, 16.0)  # a view's magnification, as its slider offers it
+ZOOM_DECIMALS = 2  # a zoom made by a factor is rounded to this (the slider's step)
 
 
 @dataclass
@@ -86,9 +88,12 @@ class AnnotateSession:
             raise StoreError("Open or add an image pair first.")
         return self.pair_id
 
-    def viewport(self, which: int) -> Viewport:
+    def _size(self, which: int) -> tuple[int, int]:
         height, width = self.rgb[which].shape[:2]
-        return Viewport.around((width, height), self.zoom[which], self.centre[which])
+        return width, height
+
+    def viewport(self, which: int) -> Viewport:
+        return Viewport.around(self._size(which), self.zoom[which], self.centre[which])
 
     def points(self, store: LandmarkStore) -> tuple[list, np.ndarray, np.ndarray]:
         marks = store.landmarks(self._require_pair())
@@ -186,6 +191,33 @@ class AnnotateSession:
 
     def set_zoom(self, which: int, zoom: float) -> None:
         self.zoom[which] = float(zoom)
+
+    def zoom_at(self, which: int, factor: float, fx: float, fy: float) -> str:
+        """Zoom view ``which`` by ``factor`` (kept in ZOOM_RANGE) about the image point at
+        fraction (fx, fy) of the view's width and height, which stays where it is on screen
+        (as the edges of the image allow)."""
+        self._require_pair()
+        fraction = float(np.clip(fx, 0, 1)), float(np.clip(fy, 0, 1))
+        point = self.viewport(which).at_fraction(*fraction)
+        zoom = float(np.clip(round(self.zoom[which] * factor, ZOOM_DECIMALS), *ZOOM_RANGE))
+        self.zoom[which] = zoom
+        self.centre[which] = Viewport.keeping(self._size(which), zoom, point, fraction).centre
+        return f"Image {which} zoomed {zoom:g}x at the pointer; {self._extent(which)}."
+
+    def pan(self, which: int, dfx: float, dfy: float) -> str:
+        """Move the image in view ``which`` by (dfx, dfy) fractions of the view's width and
+        height (the image follows a drag), keeping the view inside the image."""
+        self._require_pair()
+        viewport = self.viewport(which)
+        x, y = viewport.centre
+        centre = x - dfx * viewport.width, y - dfy * viewport.height
+        self.centre[which] = Viewport.around(self._size(which), self.zoom[which], centre).centre
+        return f"Image {which} panned; {self._extent(which)}."
+
+    def _extent(self, which: int) -> str:
+        view = self.viewport(which)
+        x, y = (view.left, view.left + view.width), (view.top, view.top + view.height)
+        return f"showing x {x[0]:.1f}-{x[1]:.1f}, y {y[0]:.1f}-{y[1]:.1f}"
 
     def set_contrast(self, which: int, level: float, window: float) -> None:
         """The display window of image ``which`` (grey levels 0-255; landmarks unchanged)."""

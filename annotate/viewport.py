@@ -2,10 +2,11 @@
 landmark markers, the mapping of a click in that view back to image pixels, and the
 live overlay of the landmarks' fit.
 
-A view shows the integer-aligned crop ``[left, left + width) x [top, top + height)`` of
-the original image resized by (sx, sy); a view pixel u has its centre at original
-x = left + (u + 0.5) / sx - 0.5 (OpenCV's resize convention), so markers and clicks
-use the same two formulas.
+A view shows the crop ``[left, left + width) x [top, top + height)`` of the original image
+resized by (sx, sy); a view pixel u has its centre at original x = left + (u + 0.5) / sx
+- 0.5 (OpenCV's resize convention), so markers and clicks use the same two formulas. A
+magnified view's crop may start between pixels, so zooming about a point keeps it
+exactly in place; a shrunk view's crop is integer-aligned.
 """
 
 from __future__ import annotations
@@ -32,28 +33,62 @@ COLOURS = {
 }
 
 
+def view_size(image_size: tuple[int, int]) -> tuple[int, int]:
+    """(width, height) in display pixels of a view of an image of ``image_size`` (W, H)."""
+    scale = VIEW_SIZE / max(image_size)
+    return tuple(max(1, round(side * scale)) for side in image_size)
+
+
 @dataclass(frozen=True)
 class Viewport:
-    left: int
-    top: int
+    left: float  # original pixels; whole when the view is shrunk
+    top: float
     width: int  # crop size in original pixels
     height: int
     sx: float  # display pixels per original pixel
     sy: float
+
+    @staticmethod
+    def crop_size(image_size: tuple[int, int], zoom: float) -> tuple[int, int]:
+        """(width, height) in original pixels of the crop of ``image_size`` at ``zoom``."""
+        return tuple(max(1, min(side, round(side / zoom))) for side in image_size)
 
     @classmethod
     def around(cls, image_size: tuple[int, int], zoom: float, centre) -> Viewport:
         """The crop of ``image_size`` (W, H) magnified ``zoom`` times around ``centre``
         (x, y), kept inside the image, scaled to fit VIEW_SIZE."""
         width, height = image_size
-        crop_w = max(1, min(width, round(width / zoom)))
-        crop_h = max(1, min(height, round(height / zoom)))
+        crop_w, crop_h = cls.crop_size(image_size, zoom)
         cx, cy = centre if centre is not None else (width / 2, height / 2)
-        left = int(np.clip(round(cx - crop_w / 2), 0, width - crop_w))
-        top = int(np.clip(round(cy - crop_h / 2), 0, height - crop_h))
-        scale = VIEW_SIZE / max(width, height) * zoom
-        display_w, display_h = max(1, round(crop_w * scale)), max(1, round(crop_h * scale))
-        return cls(left, top, crop_w, crop_h, display_w / crop_w, display_h / crop_h)
+        left = float(np.clip(cx - crop_w / 2, 0, width - crop_w))
+        top = float(np.clip(cy - crop_h / 2, 0, height - crop_h))
+        display_w, display_h = view_size(image_size)  # at every zoom: the page does not move
+        sx, sy = display_w / crop_w, display_h / crop_h
+        if min(sx, sy) < 1:  # shrunk: an integer-aligned crop, resized by area
+            left, top = round(left), round(top)
+        return cls(left, top, crop_w, crop_h, sx, sy)
+
+    @classmethod
+    def keeping(cls, image_size: tuple[int, int], zoom: float, point, fraction) -> Viewport:
+        """The view at ``zoom`` that shows original ``point`` (x, y) at ``fraction`` (fx, fy)
+        of its width and height, unless the image's edge is in the way: exactly when
+        magnified, else to within half an original pixel (under half a display pixel)."""
+        crop = cls.crop_size(image_size, zoom)
+        centre = [p + 0.5 + (0.5 - f) * c for p, f, c in zip(point, fraction, crop, strict=True)]
+        return cls.around(image_size, zoom, centre)
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """The centre that ``around`` turns back into this crop."""
+        return self.left + self.width / 2, self.top + self.height / 2
+
+    def at_fraction(self, fx: float, fy: float) -> tuple[float, float]:
+        """Original (x, y) shown at fraction (fx, fy) of the view's width and height."""
+        return self.left + fx * self.width - 0.5, self.top + fy * self.height - 0.5
+
+    @property
+    def magnified(self) -> bool:
+        return min(self.sx, self.sy) >= 1
 
     @property
     def display_size(self) -> tuple[int, int]:
@@ -88,15 +123,23 @@ def render_view(
 ) -> np.ndarray:
     """(h, w, 3) uint8 view of ``rgb`` with the markers drawn on it; ``contrast``: the
     (level, window) of the display."""
-    crop = rgb[
-        viewport.top : viewport.top + viewport.height,
-        viewport.left : viewport.left + viewport.width,
-    ]
-    crop = window_level(np.ascontiguousarray(crop), *contrast)
-    magnify = viewport.sx >= 1
-    view = cv2.resize(
-        crop, viewport.display_size, interpolation=cv2.INTER_NEAREST if magnify else cv2.INTER_AREA
-    )
+    x0, y0 = int(viewport.left), int(viewport.top)
+    if viewport.magnified:  # nearest pixels, from a crop that may start between pixels
+        region = rgb[y0 : y0 + viewport.height + 2, x0 : x0 + viewport.width + 2]
+        region = window_level(np.ascontiguousarray(region), *contrast)
+        (u0, v0), sx, sy = viewport.to_view(x0, y0), viewport.sx, viewport.sy
+        to_view = np.array([[sx, 0, u0], [0, sy, v0]])
+        view = cv2.warpAffine(
+            region,
+            to_view,
+            viewport.display_size,
+            flags=cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+    else:
+        crop = rgb[y0 : y0 + viewport.height, x0 : x0 + viewport.width]
+        crop = window_level(np.ascontiguousarray(crop), *contrast)
+        view = cv2.resize(crop, viewport.display_size, interpolation=cv2.INTER_AREA)
     view = np.ascontiguousarray(view)
     for marker in markers:
         u, v = viewport.to_view(marker.x, marker.y)
@@ -141,7 +184,7 @@ def fit_overlay(rgb0: np.ndarray, rgb1: np.ndarray, H_0to1: np.ndarray) -> np.nd
     view size: warped straight onto the small grid, so a large image stays quick."""
     height, width = rgb1.shape[:2]
     scale = VIEW_SIZE / max(width, height)
-    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    size = view_size((width, height))
     shift = 0.5 * scale - 0.5  # pixel centres: x' = (x + 0.5) * scale - 0.5
     to_view = np.array([[scale, 0, shift], [0, scale, shift], [0, 0, 1]])
     warped = warp_image(as_rgb(rgb0), to_view @ H_0to1, size)

@@ -14,11 +14,13 @@ import gradio as gr
 
 from annotate import project
 from annotate.assist import ASSIST_MODELS
-from annotate.session import QA_COLUMNS, AnnotateSession
+from annotate.session import QA_COLUMNS, ZOOM_DECIMALS, ZOOM_RANGE, AnnotateSession
 from annotate.store import LandmarkStore
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import MatchSettings
 
+from .annotate_gestures import COMMAND_ID, DONE_JS, GESTURES_HELP, apply_gesture
+from .annotate_gestures import INSTALL_JS as GESTURES_JS
 from .annotate_keys import INSTALL_JS, shortcuts_markdown
 from .ui_common import matcher_choices, prealign_radio, user_errors
 
@@ -68,10 +70,10 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         return gr.Dropdown(choices=names), gr.Dropdown(choices=names)
 
     def shown(session, message, store):
-        """Everything that depends on the session: views, QA table, status."""
+        """Everything that depends on the session: views, QA table, status, zooms."""
         if session.pair_id is None:
-            return session, None, None, [], None, message
-        return session, *session.display(store), message
+            return session, None, None, [], None, message, *session.zoom
+        return session, *session.display(store), message, *session.zoom
 
     def edit(action):
         """A handler that runs ``action(session, store, *args)`` -> message, then redraws."""
@@ -135,7 +137,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         """A pair the Match tab sent: added to the open project (or the default one) and
         opened; the inbox emptied so the same pair can be sent again."""
         if not file0 or not file1:
-            return (gr.skip(),) * 12
+            return (gr.skip(),) * 14
         session.project = session.project or DEFAULT_PROJECT
         shown_pair = add_and_open(session, file0, file1, "")
         return *shown_pair, projects_update(session.project), None, None
@@ -203,7 +205,8 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def on_zoom(which):
         def action(session, store, zoom):
             session.set_zoom(which, zoom)
-            return f"Image {which} zoomed {zoom:g}x around the last point clicked."
+            where = "the last point clicked, or the view's middle after a pan"
+            return f"Image {which} zoomed {zoom:g}x around {where}."
 
         return edit(action)
 
@@ -272,13 +275,21 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 with gr.Column():
                     views.append(
                         gr.Image(
-                            label=f"Image {which} — click to place, click a marker to select",
+                            label=f"Image {which} — click to place, click a marker to select; "
+                            "wheel to zoom, drag to pan",
                             interactive=False,
                             format="png",
                             elem_id=f"view{which}",
                         )
                     )
-                    zooms.append(gr.Slider(1, 16, value=1, step=1, label=f"Zoom image {which}"))
+                    zooms.append(
+                        gr.Slider(
+                            *ZOOM_RANGE,
+                            value=1,
+                            step=10**-ZOOM_DECIMALS,
+                            label=f"Zoom image {which}",
+                        )
+                    )
                     with gr.Accordion(f"Contrast of image {which} (display only)", open=False):
                         with gr.Row():
                             contrasts.append(
@@ -294,7 +305,8 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             cancel = gr.Button("Cancel", elem_id="cancel")
             undo = gr.Button("Undo", elem_id="undo")
             redo = gr.Button("Redo", elem_id="redo")
-        gr.Markdown(shortcuts_markdown(), elem_id="shortcuts")
+        gr.Markdown(f"{shortcuts_markdown()} {GESTURES_HELP}", elem_id="shortcuts")
+        gesture = gr.Textbox(visible="hidden", elem_id=COMMAND_ID)  # mouse on the views, from JS
         with gr.Row():
             with gr.Column(scale=2):
                 table = gr.Dataframe(
@@ -350,11 +362,12 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     elem_id="exported",
                 )
 
-        outputs = [session, view0, view1, table, overlay, status]
+        outputs = [session, view0, view1, table, overlay, status, *zooms]
         tab.select(
             lambda s: projects_update(s.project), session, project_name, api_visibility="private"
         )
         tab.select(None, js=INSTALL_JS, api_visibility="private")
+        tab.select(None, js=GESTURES_JS, api_visibility="private")
         private = {"api_visibility": "private"}
         changed = []  # events that change the suggestions, and so the ticks
         opened = open_button.click(
@@ -400,6 +413,13 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 show_progress="hidden",
                 **private,
             )
+        gesture.change(
+            edit(lambda s, store, command: apply_gesture(s, command)),
+            [session, gesture],
+            outputs,
+            show_progress="hidden",
+            **private,
+        ).then(None, js=DONE_JS, **private)
         qa_model.change(on_model, [session, qa_model], outputs, **private)
         for button, method in (
             (accept_prediction, AnnotateSession.accept_prediction),

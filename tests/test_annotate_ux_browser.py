@@ -1,11 +1,19 @@
 """Tier 4: the Annotate tab at 1280x720 in Chromium as an expert works: the suggestion
-buttons wait for the matcher while the views stay on screen."""
+buttons wait for the matcher while the views stay on screen; the wheel zooms and a drag
+pans a view."""
 
+import io
+import json
+import re
+
+import cv2
 import numpy as np
 import pytest
 from helpers import SCREENSHOTS, write_pair
+from PIL import Image
 from test_annotate_browser import click_image, wait_rows, wait_status
 
+from app.annotate_gestures import NOTCH
 from matchers.geometry import warp_points
 
 pytestmark = pytest.mark.browser
@@ -154,3 +162,113 @@ def test_accept_all_suggestions_but_the_unticked(page, tmp_path):
     wait_status(page, f"Added {count - 1} suggestions as landmarks .*rejected 1")
     assert len(wait_rows(page, count - 1)) > 0
     page.wait_for_function("() => !document.querySelector('#picks input[type=checkbox]')")
+
+
+def on_screen(page, element_id: str, u: float, v: float) -> tuple[float, float]:
+    """The page position of the centre of pixel (u, v) of the image a view shows."""
+    image = page.locator(f"#{element_id} img").first
+    width, height = image.evaluate("i => [i.naturalWidth, i.naturalHeight]")
+    box = image.bounding_box()
+    scale = min(box["width"] / width, box["height"] / height)  # object-fit: contain
+    left = box["x"] + (box["width"] - width * scale) / 2
+    top = box["y"] + (box["height"] - height * scale) / 2
+    return left + (u + 0.5) * scale, top + (v + 0.5) * scale
+
+
+def shown_pixels(page, element_id: str, old: np.ndarray | None = None) -> np.ndarray:
+    """The RGB pixels of the image a view shows (once they differ from ``old``)."""
+    for _ in range(50):
+        page.wait_for_function(
+            "id => { const i = document.querySelector(`#${id} img`); "
+            "return i && i.complete && i.naturalWidth > 0; }",
+            arg=element_id,
+        )
+        url = page.locator(f"#{element_id} img").first.evaluate("i => i.src")
+        pixels = np.asarray(Image.open(io.BytesIO(page.request.get(url).body())).convert("RGB"))
+        if old is None or pixels.shape != old.shape or np.any(pixels != old):
+            return pixels
+        page.wait_for_timeout(200)
+    raise AssertionError(f"the image of {element_id} did not change")
+
+
+def extent(page) -> np.ndarray:
+    """(left, top, right, bottom) of the crop the status says view 0 shows."""
+    found = re.search(
+        r"showing x (\d+\.\d)-(\d+\.\d), y (\d+\.\d)-(\d+\.\d)", page.inner_text("#annotate_status")
+    )
+    return np.array(found.groups(), float)[[0, 2, 1, 3]]
+
+
+def nearest_view(image: np.ndarray, left: float, top: float, scale: float) -> np.ndarray:
+    """The 640 x 480 view of ``image`` that the formula of annotate.viewport gives: view pixel
+    centre u shows original pixel round(left + (u + 0.5) / scale - 0.5)."""
+    v, u = np.mgrid[:480, :640]
+    x = np.round(left + (u + 0.5) / scale - 0.5).astype(int).clip(0, image.shape[1] - 1)
+    y = np.round(top + (v + 0.5) / scale - 0.5).astype(int).clip(0, image.shape[0] - 1)
+    return image[y, x]
+
+
+def test_wheel_zooms_about_the_pointer_and_a_drag_pans_without_a_landmark(page, tmp_path):
+    open_pair(page, tmp_path, "gesture-test", seed=15)
+    image0 = np.asarray(Image.open(tmp_path / "pair15_0.png").convert("RGB"))
+    page.locator("#view0").evaluate("e => e.scrollIntoView({block: 'center'})")
+    before = shown_pixels(page, "view0")
+    np.testing.assert_array_equal(before, image0)  # zoom 1: the whole 640 x 480 image
+    page.screenshot(path=str(SCREENSHOTS / "annotate_zoom_before.png"))
+    scrolled = page.evaluate("window.scrollY")
+
+    page.mouse.move(*on_screen(page, "view0", 160, 120))
+    page.mouse.wheel(0, -NOTCH)
+    wait_status(page, r"Image 0 zoomed 1\.25x at the pointer")
+    page.mouse.wheel(0, -NOTCH)  # two notches at once: one goes, the other waits for it
+    page.mouse.wheel(0, -NOTCH)
+    wait_status(page, r"Image 0 zoomed 1\.95x at the pointer")
+    assert page.evaluate("window.scrollY") == scrolled  # the page did not scroll
+    assert page.get_by_label("Zoom image 0").first.input_value() == "1.95"  # the slider
+    zoomed = shown_pixels(page, "view0", before)
+    command = json.loads(page.locator("#view_gesture textarea").input_value())
+    fraction = np.array([command["fx"], command["fy"]])  # where the pointer is in the view
+    np.testing.assert_allclose(fraction * (640, 480), (160.5, 120.5), atol=1.5)  # mouse: whole px
+    left, top, right, bottom = extent(page)
+    crop = np.array([right - left, bottom - top])
+    np.testing.assert_allclose(crop, np.round(np.array([640, 480]) / 1.95))
+    # the image point under the pointer at zoom 1 is under it still
+    start = fraction * (640, 480) - fraction * crop
+    np.testing.assert_allclose((left, top), start, atol=0.05)  # the status rounds to 0.1
+    same = (zoomed == nearest_view(image0, *start, 640 / crop[0])).all(axis=2).mean()
+    assert same > 0.99, same
+    page.screenshot(path=str(SCREENSHOTS / "annotate_zoom_after.png"))
+
+    start = on_screen(page, "view0", 400, 300)
+    end = on_screen(page, "view0", 280, 210)  # 120 x 90 view pixels up and left
+    page.mouse.move(*start)
+    page.mouse.down()
+    page.mouse.move(*end, steps=8)
+    page.screenshot(path=str(SCREENSHOTS / "annotate_pan_dragging.png"))
+    page.mouse.up()
+    wait_status(page, "Image 0 panned")
+    panned = shown_pixels(page, "view0", zoomed)
+    (dx, dy), _ = cv2.phaseCorrelate(
+        cv2.cvtColor(zoomed, cv2.COLOR_RGB2GRAY).astype(np.float64),
+        cv2.cvtColor(panned, cv2.COLOR_RGB2GRAY).astype(np.float64),
+    )
+    assert abs(dx + 120) <= 1.5 and abs(dy + 90) <= 1.5  # the image followed the pointer
+    page.wait_for_timeout(1000)  # the click after the drag would have placed a point
+    assert "panned" in page.inner_text("#annotate_status")
+    wait_rows(page, 0)
+
+    left, top, right, bottom = extent(page)
+    click_image(page, "view0", 320, 240)  # a plain click still places a point
+    wait_status(page, "Point in image 0 at")
+    status = page.inner_text("#annotate_status")
+    x, y = map(float, re.search(r"at \((\d+\.\d), (\d+\.\d)\)", status).groups())
+    assert abs(x - (left + 320.5 / 640 * (right - left) - 0.5)) < 0.1
+    assert abs(y - (top + 240.5 / 480 * (bottom - top) - 0.5)) < 0.1
+    click_image(page, "view1", 320, 240)
+    wait_status(page, "Added landmark 1")
+    wait_rows(page, 1)
+
+    page.locator("#shortcuts").hover()  # outside the views the wheel scrolls the page
+    scrolled = page.evaluate("window.scrollY")
+    page.mouse.wheel(0, 200)
+    page.wait_for_function("y => window.scrollY > y", arg=scrolled)
