@@ -1,27 +1,44 @@
-"""The Tracks tab: video pseudo ground truth with its rerun recording in the page."""
+"""The Tracks tab: video pseudo ground truth with its rerun recording in the page.
+
+Jobs go through the server's ``JobQueue`` (one per session, ``max_jobs`` at once, the rest
+wait with their place shown); Cancel, or the end of the browser session, stops one."""
 
 from __future__ import annotations
 
 import json
 import shutil
 import tempfile
+import time
+import uuid
 from pathlib import Path
 
 import gradio as gr
+from gradio.context import Context
 
 from matchers.reconstruction import intrinsics_from_fov
 from matchers.registry import DEFAULT_MATCHER, REGISTRY
-from pretrain.jobs import JobCancelled, TrackJob
+from pretrain.job_queue import MAX_RUNNING_JOBS, JobQueue, SessionBusy
+from pretrain.jobs import JobCancelled, PairCosts, TrackJob, duration
 from pretrain.scene_inputs import sequence_scene
 from pretrain.tracks import TrackConfig
 
 from .children import Children
 from .lifecycle import ShuttingDown, Stopping
 from .tracks_rerun import RECORDING, write_recording
-from .ui_common import close_resource, fov_slider, matcher_label, user_errors, viewer_link
+from .ui_common import (
+    close_resource,
+    error_message,
+    fov_slider,
+    matcher_label,
+    user_errors,
+    viewer_link,
+)
 from .viewers import RerunWebViewer, SceneViewer
 
 TRACKS = TrackConfig()  # the defaults of the pipeline's settings
+MAX_FRAMES = 40  # the tab's default "frames at most": a run of minutes, not hours
+WAIT_POLL_S = 0.5  # how often a waiting job refreshes its place in line
+NO_UPLOAD = "Upload a video or a zip of frames: the frames and pairs to match, and the time."
 
 
 class TracksSession:
@@ -40,17 +57,87 @@ class TracksSession:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
+def tracks_job(
+    path,
+    matcher,
+    interval,
+    next_frames,
+    merge_window,
+    max_frames,
+    min_gap,
+    min_covisible,
+    min_motion,
+    out: Path = Path(),
+) -> TrackJob:
+    """The job the tab's settings describe (empty numbers take the defaults)."""
+
+    def number(value, default):
+        return default if value is None else value
+
+    config = TrackConfig(
+        next_frames=int(number(next_frames, TRACKS.next_frames)),
+        merge_window=int(number(merge_window, TRACKS.merge_window)),
+        min_frame_gap=int(number(min_gap, TRACKS.min_frame_gap)),
+        min_covisible=int(number(min_covisible, TRACKS.min_covisible)),
+        min_motion=float(number(min_motion, TRACKS.min_motion)),
+    )
+    return TrackJob(
+        Path(path),
+        out,
+        matcher,
+        config=config,
+        interval=int(number(interval, TrackJob.interval)),
+        max_frames=int(number(max_frames, MAX_FRAMES)) or None,
+        recorder=write_recording,
+    )
+
+
+def run_status(result, seconds: float, estimate) -> str:
+    """The status after a run: what it built, its time against the estimate, and why no
+    pair passed when none did."""
+    stats = result.stats()
+    text = (
+        f"**Done** in {duration(seconds)}"
+        + (f" (estimated {duration(estimate.seconds)})" if estimate.seconds else "")
+        + f": {stats['frames']} frames, {stats['matched_pairs']} matched pairs, "
+        f"{stats['tracks']} tracks (mean length {stats['mean_track_length']:.2f}), "
+        f"{stats['selected_pairs']} pair{'s' if stats['selected_pairs'] != 1 else ''} selected."
+    )
+    if not result.pairs:
+        text += f"\n\n**No pair selected.** {result.rejections.reason(result.config)}"
+    return text
+
+
+def waiting_status(ahead: int, jobs: JobQueue) -> str:
+    running, _ = jobs.counts()
+    return (
+        f"**Waiting: {ahead} job{'s' if ahead != 1 else ''} ahead** ({running} of "
+        f"{jobs.limit} tracks jobs running on this server). It starts on its own; Cancel "
+        "leaves the line."
+    )
+
+
+def _session_of(request: gr.Request | None) -> str:
+    """The browser session (or API client) of a request; a fresh id when it has none."""
+    return (request.session_hash if request else None) or uuid.uuid4().hex
+
+
 def add_tracks_tab(
     scratch: str,
     host: str,
     stopping: Stopping,
     children: Children,
-) -> None:
+    max_jobs: int = MAX_RUNNING_JOBS,
+) -> JobQueue:
     """Build the tab inside the current Blocks; runs write into folders under ``scratch``
-    (a failed run's is removed), viewers are served on ``host`` as ``children``, and a run
-    stops once ``stopping`` is set (the server is shutting down)."""
+    (a failed or cancelled run's is removed), viewers are served on ``host`` as
+    ``children``, at most ``max_jobs`` runs go at once, and a run stops once ``stopping``
+    is set (the server is shutting down), its session presses Cancel or its session
+    ends. Returns the tab's job queue."""
+    jobs = JobQueue(max_jobs, stopping)
+    costs = PairCosts()
+    keep = (gr.skip(),) * 4  # the outputs after the status, unchanged
 
-    @user_errors
     def on_tracks(
         path,
         matcher_name,
@@ -62,47 +149,81 @@ def add_tracks_tab(
         min_covisible,
         min_motion,
         previous,
+        request: gr.Request,
         progress=gr.Progress(),
     ):
-        if not path:
-            raise gr.Error("Upload a video or a zip of frames first.")
-        if previous is not None:
-            previous.close()
-        session = TracksSession(Path(tempfile.mkdtemp(dir=scratch)))
-        config = TrackConfig(
-            next_frames=int(next_frames),
-            merge_window=int(merge_window),
-            min_frame_gap=int(min_gap),
-            min_covisible=int(min_covisible),
-            min_motion=float(min_motion),
-        )
-        job = TrackJob(
-            Path(path),
-            session.folder,
-            matcher_name,
-            config=config,
-            interval=int(interval),
-            max_frames=int(max_frames) or None,
-            recorder=write_recording,
-        )
+        settings = (path, matcher_name, interval, next_frames, merge_window, max_frames)
+        settings += (min_gap, min_covisible, min_motion)
         try:
-            with stopping.job():
-                return run_session(job, session, progress)
+            yield from run_tracks(settings, previous, _session_of(request), progress)
+        except SessionBusy as error:
+            raise gr.Error(str(error)) from error
         except (JobCancelled, ShuttingDown) as error:
-            session.close()
             raise gr.Error(
                 "The server is stopping: the tracks run was cancelled. Try again once it is back."
             ) from error
-        except BaseException:
-            session.close()
-            raise
+        except Exception as error:  # noqa: BLE001 - any failure must leave a message
+            raise gr.Error(error_message(error, "on_tracks")) from error
 
-    def run_session(job, session, progress):
-        progress(0.0, desc="Reading frames")
-        session.result, summary = job.run(
-            lambda fraction, text: progress(fraction, desc=text), cancel=stopping
-        )
-        progress(0.97, desc="Starting the rerun viewer")
+    def run_tracks(settings, previous, session_id, progress):
+        """The run's outputs as it waits, runs and ends (a generator). Nothing that the end
+        of a run must release is held across a yield after the run: a generator Gradio
+        stops resuming (the server stopping) would hold it."""
+        if not settings[0]:
+            raise gr.Error("Upload a video or a zip of frames first.")
+        estimate = tracks_job(*settings).estimate(costs)  # refuses a bad upload before it waits
+        with jobs.place(session_id) as ticket:
+            while not ticket.wait(WAIT_POLL_S):
+                if ticket.is_set():
+                    break
+                yield waiting_status(ticket.ahead, jobs), *keep
+            if ticket.cancelled.is_set():
+                outputs = "**Cancelled** before it started; the previous result stays.", *keep
+            else:
+                if previous is not None:
+                    previous.close()
+                yield f"**Running:** {estimate.line()}", None, None, "", None
+                outputs = take_turn(settings, ticket, estimate, progress)
+        yield outputs
+
+    def take_turn(settings, ticket, estimate, progress):
+        """The final outputs of a job whose turn came."""
+        with stopping.job():  # refused once the server stops; counted while it runs
+            session = TracksSession(Path(tempfile.mkdtemp(dir=scratch)))
+            job = tracks_job(*settings, out=session.folder)
+            stage = ["reading frames"]
+
+            def report(fraction: float, text: str) -> None:
+                stage[0] = text
+                progress(fraction, desc=text)
+
+            started = time.perf_counter()
+            try:
+                progress(0.0, desc="Reading frames")
+                outputs = run_session(job, session, report, ticket)
+            except JobCancelled:
+                session.close()
+                if not ticket.cancelled.is_set():
+                    raise
+                seconds = time.perf_counter() - started
+                return (
+                    f"**Cancelled** after {duration(seconds)} (last step: {stage[0]}); "
+                    "nothing was kept. Build tracks to start again.",
+                    None,
+                    None,
+                    "",
+                    None,
+                )
+            except BaseException:
+                session.close()
+                raise
+        seconds = time.perf_counter() - started
+        costs.record(job.matcher, seconds, len(session.result.raw))
+        return run_status(session.result, seconds, estimate), *outputs
+
+    def run_session(job, session, report, ticket):
+        session.result, _ = job.run(report, cancel=ticket)
+        report(0.97, "starting the rerun viewer")
         session.viewer = RerunWebViewer(session.folder / RECORDING, children, host=host)
         stats = json.loads((session.folder / "stats.json").read_text())
         files = [str(session.folder / name) for name in (RECORDING, "pairs.npz", "stats.json")]
@@ -110,7 +231,24 @@ def add_tracks_tab(
             f'<iframe src="{session.viewer.url}" style="width:100%;height:720px;border:0" '
             f'title="rerun viewer"></iframe>'
         )
-        return summary.split(" -> ")[0], stats, files, frame, session
+        return stats, files, frame, session
+
+    def on_estimate(*settings):
+        if not settings[0]:
+            return NO_UPLOAD
+        try:
+            return f"**Estimate:** {tracks_job(*settings).estimate(costs).line()}"
+        except Exception as error:  # noqa: BLE001 - a bad upload is a message here too
+            return f"**Estimate:** {error_message(error, 'on_estimate')}"
+
+    def on_cancel(request: gr.Request):
+        if jobs.cancel(_session_of(request)):
+            gr.Info("Cancelling the tracks job: it stops at its next step.")
+        else:
+            gr.Info("No tracks job of this session is running or waiting.")
+
+    def on_session_end(request: gr.Request):
+        jobs.cancel(_session_of(request))
 
     @user_errors
     def on_tracks_3d(session, fov_deg):
@@ -152,7 +290,9 @@ def add_tracks_tab(
                     value=TRACKS.merge_window,
                     label="Merge",
                 )
-                max_frames = gr.Number(40, precision=0, minimum=0, label="Frames at most (0 = all)")
+                max_frames = gr.Number(
+                    MAX_FRAMES, precision=0, minimum=0, label="Frames at most (0 = all)"
+                )
                 min_gap = gr.Number(
                     TRACKS.min_frame_gap,
                     precision=0,
@@ -165,8 +305,13 @@ def add_tracks_tab(
                 min_motion = gr.Number(
                     TRACKS.min_motion, minimum=0, label="Pairs: mean motion (px)"
                 )
-                tracks_button = gr.Button("Build tracks", variant="primary", elem_id="tracks_run")
             with gr.Column(scale=3):
+                with gr.Row():
+                    tracks_button = gr.Button(
+                        "Build tracks", variant="primary", elem_id="tracks_run"
+                    )
+                    cancel_button = gr.Button("Cancel", variant="stop", elem_id="tracks_cancel")
+                tracks_estimate = gr.Markdown(NO_UPLOAD, elem_id="tracks_estimate")
                 tracks_summary = gr.Markdown(elem_id="tracks_summary")
                 tracks_viewer = gr.HTML(elem_id="tracks_viewer")
                 with gr.Accordion("Statistics", open=False):
@@ -182,23 +327,37 @@ def add_tracks_tab(
                     elem_id="tracks_files",
                 )
 
+    settings = [
+        tracks_file,
+        tracks_matcher,
+        interval,
+        next_frames,
+        merge_window,
+        max_frames,
+        min_gap,
+        min_covisible,
+        min_motion,
+    ]
+    changes = (tracks_file, tracks_matcher, interval, next_frames, max_frames)
+    gr.on(
+        [component.change for component in changes],
+        on_estimate,
+        settings,
+        tracks_estimate,
+        show_progress="hidden",
+        api_name="tracks_estimate",
+    )
     tracks_button.click(
         on_tracks,
-        [
-            tracks_file,
-            tracks_matcher,
-            interval,
-            next_frames,
-            merge_window,
-            max_frames,
-            min_gap,
-            min_covisible,
-            min_motion,
-            tracks_state,
-        ],
+        [*settings, tracks_state],
         [tracks_summary, tracks_stats, tracks_files, tracks_viewer, tracks_state],
         api_name="tracks",
-    )
+        concurrency_limit=None,  # the job queue limits the runs and shows the waiting ones
+        show_progress_on=tracks_viewer,
+    ).then(on_estimate, settings, tracks_estimate, show_progress="hidden", api_visibility="private")
+    cancel_button.click(on_cancel, None, None, api_name="tracks_cancel", concurrency_limit=None)
+    Context.root_block.unload(on_session_end)
     tracks_3d_button.click(
         on_tracks_3d, [tracks_state, tracks_fov], tracks_3d_link, api_name="tracks_view3d"
     )
+    return jobs

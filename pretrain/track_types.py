@@ -14,7 +14,7 @@ from .video import Frames
 
 @dataclass(frozen=True)
 class TrackConfig:
-    """Settings of the pipeline; the defaults are the paper's."""
+    """Settings of the pipeline; the defaults are the paper's except M (``min_covisible``)."""
 
     next_frames: int = 10  # K: each frame is matched with its next K kept frames
     pair_ransac_threshold: float | None = 2.0  # drop raw matches off the pair's F (None: keep all)
@@ -27,7 +27,10 @@ class TrackConfig:
     refine_search: int = 3  # search radius around the current position (pixels)
     refine_min_ncc: float = 0.8  # a view moves only when its correlation peak is at least this
     min_frame_gap: int = 20  # D: selected pairs are more than D original frames apart
-    min_covisible: int = 300  # M: co-visible tracks a pair needs
+    # M: co-visible tracks a pair needs. The paper's 300 assumes thousands of matches per
+    # frame pair; the default ELoFTR-tiny keeps about 190 per KITTI pair (SIFT 115), so 300
+    # rejects every pair more than D frames apart there (the best has 273).
+    min_covisible: int = 100
     min_motion: float = 30.0  # P: mean motion of the co-visible tracks (pixels)
     ransac_threshold: float = 1.0  # epipolar threshold of the F verification (pixels)
 
@@ -79,6 +82,18 @@ class Tracks:
         mask = self.frames == frame
         return self.track_ids[mask], self.points[mask]
 
+    def rows(self, start: int, stop: int) -> Tracks:
+        """The observations ``start:stop`` (whole tracks when cut at track boundaries)."""
+        part = slice(start, stop)
+        return Tracks(
+            self.track_ids[part],
+            self.frames[part],
+            self.points[part],
+            self.confidence[part],
+            self.offsets[part],
+            self.rejected,
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class SelectedPair:
@@ -93,6 +108,69 @@ class SelectedPair:
     mean_motion: float
 
 
+PAIR_TESTS = ("gap", "covisible", "motion", "verification")  # in the order they are applied
+_REJECTED = {  # what a test rejected: n candidates, v the closest one's value, c the config
+    "gap": "the gap test rejected {n} (at most {c.min_frame_gap} frames apart)",
+    "covisible": "co-visibility rejected {n} (fewer than {c.min_covisible} co-visible tracks; "
+    "the most: {v})",
+    "motion": "motion rejected {n} (mean motion under {c.min_motion:g} px; the most: {v:.1f} px)",
+    "verification": "the F check rejected {n} (fewer than {half} inliers at "
+    "{c.ransac_threshold:g} px; the most: {v})",
+}
+_ADVICE = {  # a setting of ``PairRejections.advice``, as the app and the CLI name it
+    "min_frame_gap": "frames apart (D) {:g}",
+    "min_covisible": "co-visible tracks (M) {:g}",
+    "min_motion": "mean motion (P) {:g} px",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class PairRejections:
+    """What pair selection did with its candidates (every two kept frames): each rejected
+    candidate counts for the first test it failed, in ``PAIR_TESTS`` order.
+
+    Attributes:
+        candidates: pairs of kept frames considered.
+        rejected: test -> candidates it rejected (gap: at most D frames apart; covisible:
+            fewer than M co-visible tracks; motion: mean motion under P px; verification:
+            no F fit with at least M/2 inliers).
+        closest: test -> the value of its rejected candidate closest to passing (the
+            farthest gap, the most co-visible tracks, the largest motion, the most inliers).
+        advice: when no pair passed, ``TrackConfig`` field -> the loosest value that, changed
+            alone, lets a candidate pass every test (D only when the gap rejected all).
+    """
+
+    candidates: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(PAIR_TESTS, 0))
+    closest: dict[str, float] = field(default_factory=dict)
+    advice: dict[str, float] = field(default_factory=dict)
+
+    def reason(self, config: TrackConfig) -> str:
+        """Which tests rejected the candidates and the settings to try, in one paragraph."""
+        parts = [
+            _REJECTED[test].format(
+                n=count, v=self.closest[test], c=config, half=config.min_covisible // 2
+            )
+            for test, count in self.rejected.items()
+            if count
+        ]
+        text = f"Of {self.candidates} candidate pairs, " + ", ".join(parts) + "."
+        tries = [_ADVICE[name].format(value) for name, value in self.advice.items()]
+        if tries:
+            text += " Try " + ", or ".join(tries) + "."
+        if self.candidates and self.rejected["gap"] == self.candidates:
+            text += " Or keep more frames (a smaller interval, more frames at most)."
+        return text
+
+    def as_dict(self) -> dict:
+        return {
+            "candidates": self.candidates,
+            "rejected": dict(self.rejected),
+            "closest": dict(self.closest),
+            "advice": dict(self.advice),
+        }
+
+
 @dataclass(frozen=True, eq=False)
 class TrackResult:
     frames: Frames
@@ -102,6 +180,7 @@ class TrackResult:
     tracks: Tracks
     pairs: list[SelectedPair]
     timings: dict[str, float] = field(default_factory=dict)
+    rejections: PairRejections = field(default_factory=PairRejections)
 
     def stats(self) -> dict:
         lengths = self.tracks.lengths()
@@ -117,6 +196,7 @@ class TrackResult:
             "mean_track_length": float(lengths.mean()) if len(lengths) else 0.0,
             "track_length_histogram": {str(n + 2): int(c) for n, c in enumerate(histogram) if c},
             "selected_pairs": len(self.pairs),
+            "pair_rejections": self.rejections.as_dict(),
             "pair_matches": [len(p.kpts0) for p in self.pairs],
             "refined_observations": int((np.abs(self.tracks.offsets).sum(axis=1) > 0).sum()),
             "timings_s": {k: round(v, 3) for k, v in self.timings.items()},

@@ -10,15 +10,21 @@ Stages, each a function with its own output so that a view can show it:
   3. ``link_tracks``    union-find over the matches between merged points, most confident
                         first; a link that would make a track visit a frame twice is rejected
   4. ``refine_tracks``  (refine.py) sub-pixel multi-view patch correlation
-  5. ``select_pairs``   pairs more than D frames apart (paper: 20) with at least M co-visible
-                        tracks (300) and a mean motion of at least P px (30), verified by
-                        RANSAC on F
+  5. ``screen_pairs``   pairs more than D frames apart (paper: 20) with at least M co-visible
+                        tracks (paper: 300) and a mean motion of at least P px (30), verified
+                        by RANSAC on F; it counts what each test rejected
+
+``build_tracks`` runs them all and stops with ``JobCancelled`` once its ``cancel`` is set:
+checked whenever the matcher takes a frame, after each matched pair, between chunks of
+refined tracks and between stages.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -27,8 +33,53 @@ from matchers.geometry import EstimatorOptions
 from matchers.types import Matches
 
 from .refine import refine_tracks
-from .track_types import MergedPoints, SelectedPair, TrackConfig, TrackResult, Tracks
+from .track_types import (
+    PAIR_TESTS,
+    MergedPoints,
+    PairRejections,
+    SelectedPair,
+    TrackConfig,
+    TrackResult,
+    Tracks,
+)
 from .video import Frames
+
+REFINE_CHUNK = 1000  # tracks refined between two checks for cancellation
+ADVICE_FITS = 20  # with no pair selected: candidates fitted to find the settings to advise
+
+
+class JobCancelled(RuntimeError):
+    """The job was stopped from outside (its ``cancel`` event was set)."""
+
+
+def stop_if_cancelled(cancel) -> None:
+    """Raise ``JobCancelled`` once ``cancel`` (anything with ``is_set()``, or None) is set."""
+    if cancel is not None and cancel.is_set():
+        raise JobCancelled("the tracks job was cancelled")
+
+
+class _CheckedImages(Sequence):
+    """The frames as the matcher sees them: each access first checks for cancellation, so
+    a matcher that describes every frame before matching any pair (SIFT) stops too."""
+
+    def __init__(self, images: Sequence[np.ndarray], cancel):
+        self.images, self.cancel = images, cancel
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, index):
+        stop_if_cancelled(self.cancel)
+        return self.images[index]
+
+
+def window_pairs(frame_count: int, next_frames: int) -> list[tuple[int, int]]:
+    """The matched pairs: every kept frame a with frames a+1 .. a+K."""
+    return [
+        (a, b)
+        for a in range(frame_count)
+        for b in range(a + 1, min(a + 1 + next_frames, frame_count))
+    ]
 
 
 def match_windows(
@@ -36,14 +87,11 @@ def match_windows(
     matcher: Matcher,
     next_frames: int,
     progress: Callable[[float, str], None] | None = None,
+    cancel=None,
 ) -> dict[tuple[int, int], Matches]:
     """Matches of every kept frame a with frames a+1 .. a+K."""
-    pairs = [
-        (a, b)
-        for a in range(len(frames))
-        for b in range(a + 1, min(a + 1 + next_frames, len(frames)))
-    ]
-    return matcher.match_pairs(list(frames.images), pairs, progress)
+    images = _CheckedImages(frames.images, cancel)
+    return matcher.match_pairs(images, window_pairs(len(frames), next_frames), progress)
 
 
 def coverage_sample(matches: Matches, cell: int, min_certainty: float) -> Matches:
@@ -222,39 +270,103 @@ def link_tracks(
     )
 
 
-def select_pairs(tracks: Tracks, frames: Frames, config: TrackConfig) -> list[SelectedPair]:
-    """Distant pairs with enough co-visible, moving tracks, verified by RANSAC on F."""
+def screen_pairs(
+    tracks: Tracks, frames: Frames, config: TrackConfig
+) -> tuple[list[SelectedPair], PairRejections]:
+    """Distant pairs with enough co-visible, moving tracks, verified by RANSAC on F; and
+    what each test rejected, with advice when none passed (``PairRejections``)."""
     by_frame = [dict(zip(*tracks.in_frame(f), strict=True)) for f in range(len(frames))]
     estimator = EstimatorOptions("fundamental", "magsac", config.ransac_threshold)
+    rejected, closest = dict.fromkeys(PAIR_TESTS, 0), {}
+    measured = []  # [co-visible, motion, inliers (None: not fitted), kpts0, kpts1] past the gap
+
+    def reject(test: str, value) -> None:
+        rejected[test] += 1
+        closest[test] = max(closest.get(test, value), value)
+
+    def inliers_of(kpts0, kpts1):
+        fit = estimator.fit(kpts0, kpts1)
+        return fit, fit.num_inliers if fit.success else 0
+
     selected = []
     for a in range(len(frames)):
         for b in range(a + 1, len(frames)):
-            if frames.indices[b] - frames.indices[a] <= config.min_frame_gap:
+            gap = frames.indices[b] - frames.indices[a]
+            if gap <= config.min_frame_gap:
+                reject("gap", gap)
                 continue
             common = sorted(set(by_frame[a]) & set(by_frame[b]))
+            kpts0 = np.array([by_frame[a][t] for t in common]).reshape(-1, 2)
+            kpts1 = np.array([by_frame[b][t] for t in common]).reshape(-1, 2)
+            motion = float(np.linalg.norm(kpts1 - kpts0, axis=1).mean()) if common else 0.0
+            measured.append([len(common), motion, None, kpts0, kpts1])
             if len(common) < config.min_covisible:
+                reject("covisible", len(common))
                 continue
-            kpts0 = np.array([by_frame[a][t] for t in common])
-            kpts1 = np.array([by_frame[b][t] for t in common])
-            motion = float(np.linalg.norm(kpts1 - kpts0, axis=1).mean())
             if motion < config.min_motion:
+                reject("motion", motion)
                 continue
-            fit = estimator.fit(kpts0, kpts1)
-            if not fit.success or fit.num_inliers < config.min_covisible // 2:
+            fit, measured[-1][2] = inliers_of(kpts0, kpts1)
+            if measured[-1][2] < config.min_covisible // 2:
+                reject("verification", measured[-1][2])
                 continue
-            inliers = fit.inliers
+            keep = fit.inliers
             selected.append(
                 SelectedPair(
-                    a,
-                    b,
-                    kpts0[inliers],
-                    kpts1[inliers],
-                    np.array(common)[inliers],
-                    len(common),
-                    motion,
+                    a, b, kpts0[keep], kpts1[keep], np.array(common)[keep], len(common), motion
                 )
             )
-    return selected
+    candidates = len(frames) * (len(frames) - 1) // 2
+    advice = {} if selected else _advice(measured, config, closest, inliers_of)
+    if not selected and candidates and rejected["gap"] == candidates:
+        advice["min_frame_gap"] = closest["gap"] - 1
+    return selected, PairRejections(candidates, rejected, closest, advice)
+
+
+def _advice(measured: list, config: TrackConfig, closest: dict, inliers_of) -> dict:
+    """With no pair selected: the loosest M, and the loosest P, that (each changed alone)
+    lets a candidate past the gap pass every test. The ``ADVICE_FITS`` most co-visible
+    candidates not fitted yet are fitted for it."""
+    unfitted = sorted((m for m in measured if m[2] is None), key=lambda m: -m[0])
+    for candidate in unfitted[:ADVICE_FITS]:
+        candidate[2] = inliers_of(candidate[3], candidate[4])[1]
+    fitted = [m for m in measured if m[2]]
+    advice = {}
+    covisible = [min(c, 2 * i + 1) for c, p, i, *_ in fitted if p >= config.min_motion]
+    if covisible:
+        advice["min_covisible"] = max(covisible)
+    half = config.min_covisible // 2
+    motion = [p for c, p, i, *_ in fitted if c >= config.min_covisible and i >= half]
+    if motion:
+        advice["min_motion"] = math.floor(max(motion) * 10) / 10
+    return advice
+
+
+def select_pairs(tracks: Tracks, frames: Frames, config: TrackConfig) -> list[SelectedPair]:
+    """The pairs of ``screen_pairs``, without its counts."""
+    return screen_pairs(tracks, frames, config)[0]
+
+
+def refine_in_chunks(tracks: Tracks, frames: Frames, config: TrackConfig, progress, cancel):
+    """``refine_tracks`` on ``REFINE_CHUNK`` tracks at a time (tracks are refined
+    independently), checking ``cancel`` and calling ``progress(done_fraction, text)``
+    between chunks."""
+    bounds = [*np.searchsorted(tracks.track_ids, np.arange(0, tracks.count, REFINE_CHUNK))]
+    bounds.append(len(tracks.track_ids))
+    points = tracks.points.copy()
+    for chunk, (start, stop) in enumerate(itertools.pairwise(bounds)):
+        stop_if_cancelled(cancel)
+        done = chunk * REFINE_CHUNK
+        progress(chunk / (len(bounds) - 1), f"refining tracks: {done} of {tracks.count}")
+        points[start:stop] = refine_tracks(tracks.rows(start, stop), frames, config).points
+    return Tracks(
+        tracks.track_ids,
+        tracks.frames,
+        points,
+        tracks.confidence,
+        points - tracks.points,
+        tracks.rejected,
+    )
 
 
 def build_tracks(
@@ -262,17 +374,25 @@ def build_tracks(
     matcher: Matcher,
     config: TrackConfig | None = None,
     progress: Callable[[float, str], None] | None = None,
+    cancel=None,
 ) -> TrackResult:
-    """The whole pipeline on one sequence (``config``: the ``TrackConfig`` defaults if None)."""
+    """The whole pipeline on one sequence (``config``: the ``TrackConfig`` defaults if None).
+
+    Raises:
+        JobCancelled: ``cancel`` (anything with ``is_set()``) was set while it ran.
+    """
     config = config or TrackConfig()
 
     def report(fraction: float, text: str) -> None:
+        stop_if_cancelled(cancel)
         if progress:
             progress(fraction, text)
 
     timings = {}
     start = time.perf_counter()
-    raw = match_windows(frames, matcher, config.next_frames, lambda f, t: report(0.8 * f, t))
+    raw = match_windows(
+        frames, matcher, config.next_frames, lambda f, t: report(0.8 * f, t), cancel
+    )
     raw = {
         pair: coverage_sample(m, config.dense_cell, config.dense_min_certainty)
         for pair, m in raw.items()
@@ -287,13 +407,15 @@ def build_tracks(
         merged, links, {pair: m.confidence for pair, m in raw.items()}, config.min_track_length
     )
     timings["link"] = time.perf_counter() - start
-    report(0.85, f"{tracks.count} tracks; refining")
+    report(0.85, f"{tracks.count} tracks")
     start = time.perf_counter()
     if config.refine:
-        tracks = refine_tracks(tracks, frames, config)
+        tracks = refine_in_chunks(
+            tracks, frames, config, lambda f, t: report(0.85 + 0.1 * f, t), cancel
+        )
     timings["refine"] = time.perf_counter() - start
     report(0.95, "selecting pairs")
     start = time.perf_counter()
-    pairs = select_pairs(tracks, frames, config)
+    pairs, rejections = screen_pairs(tracks, frames, config)
     timings["select"] = time.perf_counter() - start
-    return TrackResult(frames, config, raw, merged, tracks, pairs, timings)
+    return TrackResult(frames, config, raw, merged, tracks, pairs, timings, rejections)

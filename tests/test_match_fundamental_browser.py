@@ -1,6 +1,6 @@
 """Tier 4: the fundamental model in the Match tab at 1280x720 in Chromium: the rectified
-pair and the epipolar lines under titles that say so, no fusion controls, and a 3D view of a planar pair that
-says it has no baseline."""
+pair and the epipolar lines under titles that say so, no fusion controls, and a 3D view of
+a planar pair that says it has no baseline."""
 
 import pytest
 from helpers import SCREENSHOTS
