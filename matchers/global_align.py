@@ -25,8 +25,6 @@ pixels, (x, y), (0, 0) the centre of the top-left pixel (OpenCV).
 
 from __future__ import annotations
 
-import itertools
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 
@@ -207,53 +205,33 @@ def _around(level: _Level, angle, scale, target, steps, u: float, v: float):
     return level.evaluate(angle + u * steps[0], scale * np.exp(v * steps[1]), target)
 
 
-NEIGHBOURS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))  # (angle, log-scale) steps sampled
-
-
-def _refine(level: _Level, found, steps, pool: ThreadPoolExecutor):
-    """Each (score, matrix) of ``found`` refined at ``level``: for each (angle step,
-    log-scale step), the best of the point, its four neighbours and the vertex of the
-    parabolas through them, the translation re-found near where the matrix puts image 0's
-    centre. Each round's evaluations of all candidates run at once on ``pool``."""
+def _refine(level: _Level, matrix: np.ndarray, steps):
+    """(score, matrix) refined from ``matrix`` at ``level``: for each (angle step, log-scale
+    step), the best of the point, its four neighbours and the vertex of the parabolas
+    through them, the translation re-found near where ``matrix`` puts image 0's centre."""
     for angle_step, log_step in steps:
-        starts = []
-        for _, matrix in found:
-            M = level.D1 @ matrix @ level.D0_inverse
-            angle = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
-            scale = np.sqrt(abs(np.linalg.det(M[:2, :2])))
-            target = (matrix @ level.D0_inverse @ level.pivot0)[:2]
-            starts.append(partial(_around, level, angle, scale, target, (angle_step, log_step)))
-        jobs = [(at, u, v) for at in starts for u, v in NEIGHBOURS]
-        flat = list(pool.map(lambda job: job[0](*job[1:]), jobs))
-        samples = [flat[i : i + len(NEIGHBOURS)] for i in range(0, len(flat), len(NEIGHBOURS))]
-        vertices = [
-            (
-                at,
-                *(
-                    np.clip(_parabola(near[a][0], near[0][0], near[b][0]), -1, 1)
-                    for a, b in ((1, 2), (3, 4))
-                ),
-            )
-            for at, near in zip(starts, samples, strict=True)
-        ]
-        found = [
-            max([*near, vertex], key=lambda sample: sample[0])
-            for near, vertex in zip(
-                samples, pool.map(lambda job: job[0](*job[1:]), vertices), strict=True
-            )
-        ]
-    return found
+        M = level.D1 @ matrix @ level.D0_inverse
+        angle = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
+        scale = np.sqrt(abs(np.linalg.det(M[:2, :2])))
+        target = (matrix @ level.D0_inverse @ level.pivot0)[:2]
+        at = partial(_around, level, angle, scale, target, (angle_step, log_step))
+        samples = [at(0, 0), at(-1, 0), at(1, 0), at(0, -1), at(0, 1)]
+        u, v = (
+            np.clip(_parabola(samples[i][0], samples[0][0], samples[i + 1][0]), -1, 1)
+            for i in (1, 3)
+        )
+        score, matrix = max([*samples, at(u, v)], key=lambda sample: sample[0])
+    return score, matrix
 
 
-def _exhaustive(level: _Level, ratio: float, pool: ThreadPoolExecutor):
+def _exhaustive(level: _Level, ratio: float):
     """CANDIDATES best (score, matrix) of the coarse grid, at most one per grid
     neighbourhood (one angle and one scale step); scales are relative to ``ratio``."""
     angles = np.arange(0.0, 360.0, COARSE_ANGLE_STEP)
     low = min(SCALE_RANGE[0], SCALE_RANGE[0] / ratio)
     high = max(SCALE_RANGE[1], SCALE_RANGE[1] / ratio)
     scales = np.geomspace(low, high, int(np.ceil(np.log(high / low) / COARSE_SCALE_STEP)) + 1)
-    flat = list(pool.map(lambda point: level.evaluate(*point), itertools.product(angles, scales)))
-    grid = [flat[i : i + len(scales)] for i in range(0, len(flat), len(scales))]
+    grid = [[level.evaluate(a, s) for s in scales] for a in angles]
     surface = np.array([[score for score, _ in row] for row in grid])
     found = []
     for _ in range(min(CANDIDATES, surface.size)):
@@ -297,17 +275,15 @@ def global_alignment(grey0: np.ndarray, grey1: np.ndarray, k: int = 3) -> list[A
         for side, margin in zip(LEVEL_SIDES, (None, MARGIN, MARGIN), strict=True)
     )
     step, log_step = COARSE_ANGLE_STEP / 2, COARSE_SCALE_STEP / 2
-    # OpenCV runs these small transforms on one thread: its threads evaluate them in parallel.
-    with ThreadPoolExecutor(max(1, cv2.getNumThreads())) as pool:
-        found = _exhaustive(coarse, ratio, pool)
-        found = _refine(middle, found, [(step, log_step), (step / 2, log_step / 2)], pool)
-        found = _distinct(found, max(k, FINALISTS), grey0.shape)
-        steps = [(step / 4, log_step / 4), (step / 8, log_step / 8)]
-        found = _distinct(_refine(fine, found, steps, pool), k, grey0.shape)
-        if max(grey1.shape) > LEVEL_SIDES[-1]:
-            polish = _Level(_tensors(grey0, grey1, POLISH_SIDE, ratio, frames), 1.0, MARGIN)
-            steps = [(step / 16, log_step / 16)]
-            found = _distinct(_refine(polish, found, steps, pool), k, grey0.shape)
+    found = _exhaustive(coarse, ratio)
+    found = [_refine(middle, m, [(step, log_step), (step / 2, log_step / 2)]) for _, m in found]
+    found = _distinct(found, max(k, FINALISTS), grey0.shape)
+    steps = [(step / 4, log_step / 4), (step / 8, log_step / 8)]
+    found = _distinct([_refine(fine, m, steps) for _, m in found], k, grey0.shape)
+    if max(grey1.shape) > LEVEL_SIDES[-1]:
+        polish = _Level(_tensors(grey0, grey1, POLISH_SIDE, ratio, frames), 1.0, MARGIN)
+        steps = [(step / 16, log_step / 16)]
+        found = _distinct([_refine(polish, m, steps) for _, m in found], k, grey0.shape)
     return [
         AlignmentHypothesis(
             matrix,
