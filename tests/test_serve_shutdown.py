@@ -1,6 +1,7 @@
 """``matchanything serve`` as a process: SIGTERM and SIGINT stop it cleanly (exit 0, a
-running tracks job cancelled, its viewer ended, no scratch left); a SIGKILLed server's
-scratch is swept by the next start and its landmark database stays sound."""
+running tracks job cancelled, its viewer ended, an annotation edit in flight committed or
+not but every committed one kept, no scratch left); a SIGKILLed server's scratch is swept
+by the next start and its landmark database stays sound."""
 
 import os
 import signal
@@ -11,14 +12,16 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from gradio_client import Client, handle_file
-from helpers import write_pair
+from helpers import offline_page, write_pair
 from test_app_tracks import run_tracks, zip_of
 from test_tracks import synthetic_video
 
 from app.lifecycle import OWNER_FILE, SCRATCH_PREFIX
 from app.viewers import free_port
+from matchers.geometry import warp_points
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -150,3 +153,41 @@ def test_sigterm_cancels_a_running_tracks_job_and_ends_the_viewers(tmp_path):
     assert time.monotonic() - started < 30  # cancelled, not run to its end
     assert not any(alive(pid) for pid in viewers)
     assert list(server.tmp.iterdir()) == []
+
+
+@pytest.mark.browser
+def test_sigterm_during_an_annotation_edit_keeps_every_committed_edit(tmp_path):
+    from test_annotate_browser import click_image, wait_status
+
+    path0, path1, H = write_pair(tmp_path, 640, 480)
+    server = Server(tmp_path)
+    with offline_page(1500, 1700) as (page, outside):
+        page.goto(server.url, wait_until="load")
+        page.get_by_role("tab", name="Annotate").click()
+        page.locator("#annotator input, #annotator textarea").first.fill("Dr. Stop")
+        project = page.locator("#project input")
+        project.fill("shutdown")
+        project.press("Enter")
+        page.locator("#open_project").click()
+        wait_status(page, "shutdown")
+        page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
+        page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
+        page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()
+        page.locator("#add_pair").click()
+        wait_status(page, "Opened")
+        points = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0], [420.0, 300.0]])
+        partners = np.round(warp_points(points, H))
+        for number, ((x, y), (u, v)) in enumerate(zip(points, partners, strict=True), start=1):
+            click_image(page, "view0", x, y)
+            wait_status(page, "click its partner in image 1")
+            click_image(page, "view1", u, v)
+            if number < len(points):
+                wait_status(page, f"Added landmark {number}")  # committed, the page says so
+        status = server.stop()  # while the last edit is in flight
+    assert status == 0, server.log_text()
+    assert list(server.tmp.iterdir()) == [] and outside == []
+    with sqlite3.connect(server.database) as db:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        rows = db.execute("SELECT x0, y0 FROM landmarks WHERE deleted = 0").fetchall()
+    committed = {tuple(p) for p in points[:3]}
+    assert committed <= set(rows) and len(rows) in (3, 4)
