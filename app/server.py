@@ -11,6 +11,7 @@ from starlette.middleware import Middleware
 from matchers.imageio import DEFAULT_MAX_PIXELS
 
 from .lifecycle import ServerLife
+from .memory import limit_malloc_arenas
 from .quota import ScratchQuota
 
 
@@ -69,6 +70,7 @@ def launch(
     see ``lifecycle``). Networks run on ``device`` (None: the CPU); uploads that would take
     the scratch folder past ``scratch_quota_mb`` are refused."""
     os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # before gradio is imported
+    limit_malloc_arenas()  # before the request threads start
     credentials = parse_auth(auth)
     check_port(host, port)
     life = ServerLife()  # also sweeps the scratch folders of killed servers

@@ -8,30 +8,18 @@ handed back to the system (glibc keeps freed heap pages otherwise).
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import datetime
-import gc
 import logging
 import threading
 
 import gradio as gr
 
+from .memory import give_back_memory
+
 GRACE_S = 30.0  # seconds a closed session's results are kept for its page to come back
+UNLOAD_SLACK_S = 5.0  # uses of a session this soon after its close are its unload handlers'
 
 log = logging.getLogger(__name__)
-
-
-def give_back_memory() -> None:
-    """Collect garbage and return free heap pages to the system where glibc allows it."""
-    gc.collect()
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name) if name else None
-        if libc is not None and hasattr(libc, "malloc_trim"):
-            libc.malloc_trim(0)
-    except OSError:  # not glibc: nothing to trim
-        pass
 
 
 class SessionReaper:
@@ -46,7 +34,8 @@ class SessionReaper:
         session = getattr(request, "session_hash", None)
         if not session:
             return
-        closed_at = datetime.datetime.now()  # after this handler's own use of the session
+        # The page's other unload handlers touch the session too, just after this one.
+        closed_at = datetime.datetime.now() + datetime.timedelta(seconds=UNLOAD_SLACK_S)
         timer = threading.Timer(self.grace_s, self.release, args=(session, closed_at))
         timer.daemon = True
         with self._lock:

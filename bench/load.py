@@ -39,7 +39,7 @@ EXAMPLES = ROOT / "assets" / "examples"
 REQUEST_TIMEOUT_S = 300  # one request at most
 MODELS = ("homography", "similarity", "affine")
 FUSION_MODES = ("checkerboard", "difference", "false_colour", "edges", "blend")
-RELEASE_WAIT_S = 45  # the server frees a closed session's state 30 s after it closes
+RELEASE_WAIT_S = 60  # the server notices a closed session (about 12 s), frees it 30 s later
 
 
 def free_port() -> int:
