@@ -16,7 +16,7 @@ import gradio as gr
 from gradio.context import Context
 
 from matchers.reconstruction import intrinsics_from_fov
-from matchers.registry import DEFAULT_MATCHER, REGISTRY
+from matchers.registry import DEFAULT_MATCHER
 from pretrain.job_queue import MAX_RUNNING_JOBS, JobQueue, SessionBusy
 from pretrain.jobs import JobCancelled, PairCosts, TrackJob, duration
 from pretrain.scene_inputs import sequence_scene
@@ -29,7 +29,7 @@ from .ui_common import (
     close_resource,
     error_message,
     fov_slider,
-    matcher_label,
+    matcher_choices,
     user_errors,
     viewer_link,
 )
@@ -275,7 +275,7 @@ def add_tracks_tab(
             with gr.Column(scale=1):
                 tracks_file = gr.File(label="Video, or zip of frames", elem_id="tracks_file")
                 tracks_matcher = gr.Dropdown(
-                    [(matcher_label(info), name) for name, info in REGISTRY.items()],
+                    matcher_choices(),
                     value=DEFAULT_MATCHER,
                     label="Matcher",
                 )

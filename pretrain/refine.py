@@ -88,11 +88,4 @@ def refine_tracks(tracks: Tracks, frames: Frames, config: TrackConfig) -> Tracks
                 best_score, best_moves = float(np.mean(scores)), moves
         for other, (dx, dy) in best_moves.items():
             points[other] += (dx, dy)
-    return Tracks(
-        tracks.track_ids,
-        tracks.frames,
-        points,
-        tracks.confidence,
-        points - tracks.points,
-        tracks.rejected,
-    )
+    return tracks.moved_to(points)

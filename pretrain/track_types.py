@@ -94,6 +94,11 @@ class Tracks:
             self.rejected,
         )
 
+    def moved_to(self, points: np.ndarray) -> Tracks:
+        """These tracks with their points refined to ``points`` (the offsets the moves)."""
+        moves = points - self.points
+        return Tracks(self.track_ids, self.frames, points, self.confidence, moves, self.rejected)
+
 
 @dataclass(frozen=True, eq=False)
 class SelectedPair:

@@ -359,14 +359,7 @@ def refine_in_chunks(tracks: Tracks, frames: Frames, config: TrackConfig, progre
         done = chunk * REFINE_CHUNK
         progress(chunk / (len(bounds) - 1), f"refining tracks: {done} of {tracks.count}")
         points[start:stop] = refine_tracks(tracks.rows(start, stop), frames, config).points
-    return Tracks(
-        tracks.track_ids,
-        tracks.frames,
-        points,
-        tracks.confidence,
-        points - tracks.points,
-        tracks.rejected,
-    )
+    return tracks.moved_to(points)
 
 
 def build_tracks(

@@ -71,20 +71,25 @@ def wait_rows(page, count: int) -> list[list[str]]:
     return table(page)
 
 
-def test_annotate_a_pair_and_export_anhir(page, tmp_path):
-    path0, path1, H = write_pair(tmp_path, 640, 480)
+def open_new_pair(page, annotator: str, name: str, path0, path1) -> None:
+    """As an annotator: open project ``name`` in the Annotate tab, add the pair and open it."""
     page.get_by_role("tab", name="Annotate").click()
-    page.locator("#annotator input, #annotator textarea").first.fill("Dr. Test")
+    page.locator("#annotator input, #annotator textarea").first.fill(annotator)
     project = page.locator("#project input")
-    project.fill("browser-test")
+    project.fill(name)
     project.press("Enter")
     page.locator("#open_project").click()
-    wait_status(page, "browser-test")
+    wait_status(page, name)
     page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
     page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
     page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()
     page.locator("#add_pair").click()
     wait_status(page, "Opened")
+
+
+def test_annotate_a_pair_and_export_anhir(page, tmp_path):
+    path0, path1, H = write_pair(tmp_path, 640, 480)
+    open_new_pair(page, "Dr. Test", "browser-test", path0, path1)
 
     # Three landmarks clicked in image 0, then image 1 (focus alternates).
     placed = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0]])

@@ -138,6 +138,9 @@ def test_gpu_memory_is_handed_back_when_a_model_leaves_the_cache(monkeypatch):
     class OnGpu:
         device = torch.device("cuda", 0)
 
+        def memory_bytes(self):
+            return 0
+
     released = []
     monkeypatch.setattr("matchers.registry.create_matcher", lambda name, **options: OnGpu())
     monkeypatch.setattr(devices, "release_memory", lambda found: released.append(set(found)))

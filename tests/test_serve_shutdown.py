@@ -3,6 +3,7 @@ running tracks job cancelled, its viewer ended, an annotation edit in flight com
 not but every committed one kept, no scratch left); a SIGKILLed server's scratch is swept
 by the next start and its landmark database stays sound."""
 
+import contextlib
 import os
 import signal
 import sqlite3
@@ -69,6 +70,17 @@ class Server:
         status = self.process.wait(timeout=timeout)
         self.log.close()
         return status
+
+
+@contextlib.contextmanager
+def stopped_at_the_end(server: Server):
+    """Kill ``server`` if the test fails before it stops it."""
+    try:
+        yield
+    finally:
+        if server.process.poll() is None:
+            server.process.kill()
+            server.process.wait()
 
 
 def children_of(pid: int) -> list[int]:
@@ -157,24 +169,13 @@ def test_sigterm_cancels_a_running_tracks_job_and_ends_the_viewers(tmp_path):
 
 @pytest.mark.browser
 def test_sigterm_during_an_annotation_edit_keeps_every_committed_edit(tmp_path):
-    from test_annotate_browser import click_image, wait_status
+    from test_annotate_browser import click_image, open_new_pair, wait_status
 
     path0, path1, H = write_pair(tmp_path, 640, 480)
     server = Server(tmp_path)
-    with offline_page(1500, 1700) as (page, outside):
+    with offline_page(1500, 1700) as (page, outside), stopped_at_the_end(server):
         page.goto(server.url, wait_until="load")
-        page.get_by_role("tab", name="Annotate").click()
-        page.locator("#annotator input, #annotator textarea").first.fill("Dr. Stop")
-        project = page.locator("#project input")
-        project.fill("shutdown")
-        project.press("Enter")
-        page.locator("#open_project").click()
-        wait_status(page, "shutdown")
-        page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
-        page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
-        page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()
-        page.locator("#add_pair").click()
-        wait_status(page, "Opened")
+        open_new_pair(page, "Dr. Stop", "shutdown", path0, path1)
         points = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0], [420.0, 300.0]])
         partners = np.round(warp_points(points, H))
         for number, ((x, y), (u, v)) in enumerate(zip(points, partners, strict=True), start=1):

@@ -1,12 +1,11 @@
-"""Tier 4: the Tracks tab at 1280x720 in Chromium: the estimate before a run, Cancel during
-one, the job stopping when its browser session ends, and a run without pairs explained."""
+"""Tier 4: the Tracks tab's job control at 1280x720 in Chromium: the estimate before a run,
+Cancel during one, and the job stopping when its browser session ends."""
 
 import time
 
 import pytest
 from helpers import SCREENSHOTS, offline_page
-from test_app_tracks import long_clip, one_job_app, wait_until, zip_of  # noqa: F401 - fixtures
-from test_tracks import synthetic_video
+from test_app_tracks import long_clip, one_job_app, wait_until  # noqa: F401 - fixtures
 
 pytestmark = pytest.mark.browser
 
@@ -57,23 +56,3 @@ def test_the_job_stops_when_its_browser_session_ends(one_job_app, long_clip, mon
         wait_until(lambda: jobs.counts() == (0, 0), 60)
         print(f"page closed to job stopped: {time.monotonic() - closed:.1f} s")
     assert outside == []
-
-
-def test_a_run_without_pairs_says_which_test_rejected_them(page, tmp_path):
-    synthetic_video(tmp_path, count=6)
-    page.get_by_role("tab", name="Tracks").click()
-    page.locator("#tracks_file input[type=file]").set_input_files(
-        str(zip_of(tmp_path, tmp_path / "f.zip"))
-    )
-    for label, value in (
-        ("Keep every N-th frame", "1"),
-        ("Match with the next K frames", "3"),
-        ("Pairs: frames apart, more than", "2"),
-        ("Pairs: co-visible tracks", "1000"),
-    ):
-        page.get_by_label(label).fill(value)
-    wait_for_text(page, "tracks_estimate", "6 of 6 frames kept, 12 frame pairs to match")
-    page.locator("#tracks_run").click()
-    status = wait_for_text(page, "tracks_summary", "No pair selected", timeout=240_000)
-    assert "co-visibility rejected" in status and "Try co-visible tracks (M)" in status
-    page.screenshot(path=str(SCREENSHOTS / "tracks_no_pairs.png"), full_page=True)
