@@ -4,7 +4,7 @@ fewer heaps for the server's many request threads."""
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import functools
 import gc
 import os
 
@@ -12,10 +12,12 @@ MALLOC_ARENAS = 2  # glibc heaps shared by the server's threads (default: 8 per 
 M_ARENA_MAX = -8  # mallopt's parameter number for it
 
 
+@functools.cache
 def _libc():
-    name = ctypes.util.find_library("c")
+    """The C library's symbols, as this process has them loaded (no ``find_library``: it
+    starts ``ldconfig`` at each call)."""
     try:
-        return ctypes.CDLL(name) if name else None
+        return ctypes.CDLL(None)
     except OSError:
         return None
 

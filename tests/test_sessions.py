@@ -64,3 +64,20 @@ def test_a_session_used_after_its_close_keeps_its_state():
         client.close()
     finally:
         demo.close()
+
+
+def test_handing_memory_back_starts_no_process(monkeypatch):
+    """A release runs often; looking the C library up must not start ``ldconfig`` each time
+    (a zombie per release on a busy server)."""
+    import subprocess
+
+    from app import memory
+
+    def no_process(*args, **kwargs):
+        raise AssertionError(f"started a process: {args}")
+
+    memory._libc.cache_clear()
+    monkeypatch.setattr(subprocess, "Popen", no_process)
+    memory.give_back_memory()
+    memory.limit_malloc_arenas()
+    assert memory._libc() is not None and hasattr(memory._libc(), "malloc_trim")
