@@ -104,7 +104,8 @@ class AnnotateSession:
 
     def click(self, store: LandmarkStore, which: int, u: float, v: float, annotator: str) -> str:
         """A click at view pixel (u, v) of image ``which``: moves the selected landmark,
-        selects the marker under it, completes a pending pair, or starts one."""
+        selects the marker under it, completes a pending pair, or starts one. The view
+        clicked never moves; selecting brings the partner into the other view if needed."""
         self._require_pair()
         x, y = self.viewport(which).to_image(u, v)
         marks, *points = self.points(store)
@@ -118,7 +119,7 @@ class AnnotateSession:
         hit = None if self.pending else nearest_marker(self.viewport(which), u, v, points[which])
         if hit is not None:
             self.selected = marks[hit].id
-            self.centre = [tuple(points[0][hit]), tuple(points[1][hit])]
+            self._bring_into_view(1 - which, points[1 - which][hit])
             return (
                 f"Selected landmark {hit + 1}: click in either image to move its point there, "
                 "or press Delete."
@@ -127,7 +128,6 @@ class AnnotateSession:
             ends = {self.pending.which: (self.pending.x, self.pending.y), which: (x, y)}
             return self._add(store, *ends[0], *ends[1], annotator, marks)
         self.pending = Pending(which, x, y)
-        self.centre[which] = (x, y)
         self.prediction = self._predict(points)
         hint = "; or Accept prediction" if self.prediction else ""
         return (
@@ -189,8 +189,20 @@ class AnnotateSession:
         self.selected = None
         return "Redid an edit." if store.redo(self._require_pair()) else "Nothing to redo."
 
-    def set_zoom(self, which: int, zoom: float) -> None:
+    def _bring_into_view(self, which: int, point) -> None:
+        """Centre view ``which`` on ``point`` (x, y) unless it already shows it."""
+        view = self.viewport(which)
+        u, v = view.to_view(*point)
+        width, height = view.display_size
+        if not (0 <= u < width and 0 <= v < height):
+            self.centre[which] = tuple(point)
+
+    def zoom_to(self, which: int, zoom: float) -> str:
+        """The zoom slider: view ``which`` at ``zoom`` about its centre, where a pan or the
+        wheel left it or on the landmark picked in the table."""
+        self._require_pair()
         self.zoom[which] = float(zoom)
+        return f"Image {which} zoomed {zoom:g}x about the view's centre; {self._extent(which)}."
 
     def zoom_at(self, which: int, factor: float, fx: float, fy: float) -> str:
         """Zoom view ``which`` by ``factor`` (kept in ZOOM_RANGE) about the image point at

@@ -22,7 +22,7 @@ from matchers.settings import MatchSettings
 from .annotate_gestures import COMMAND_ID, DONE_JS, GESTURES_HELP, apply_gesture
 from .annotate_gestures import INSTALL_JS as GESTURES_JS
 from .annotate_keys import INSTALL_JS, shortcuts_markdown
-from .ui_common import matcher_choices, prealign_radio, user_errors
+from .ui_common import MATCHING, matcher_choices, prealign_radio, user_errors
 
 SAMPLE_DATA = Path(
     os.environ.get("MATCHANYTHING_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -203,12 +203,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         return edit(lambda s, store: s.select_row(store, evt.index[0]))(session)
 
     def on_zoom(which):
-        def action(session, store, zoom):
-            session.set_zoom(which, zoom)
-            where = "the last point clicked, or the view's middle after a pan"
-            return f"Image {which} zoomed {zoom:g}x around {where}."
-
-        return edit(action)
+        return edit(lambda session, store, zoom: session.zoom_to(which, zoom))
 
     def on_contrast(which):
         def action(session, store, level, window):
@@ -333,6 +328,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                     matcher_choices(),
                     value=DEFAULT_MATCHER,
                     label="Matcher for suggestions",
+                    elem_id="suggest_matcher",
                 )
                 suggest_prealign = prealign_radio("suggest_prealign")
                 suggest = gr.Button("Suggest from matcher", elem_id="suggest")
@@ -448,6 +444,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             show_progress="minimal",  # the views stay on screen, the progress in the status
             show_progress_on=status,
             **private,
+            **MATCHING,
         )
         suggested.then(
             lambda: [gr.Button(interactive=True)] * len(suggestion_buttons),

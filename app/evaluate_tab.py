@@ -17,7 +17,7 @@ from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 
-from .ui_common import prealign_radio, reports_errors
+from .ui_common import MATCHING, prealign_radio, reports_errors
 
 
 def summary_rows(summaries) -> tuple[list[str], list[list]]:
@@ -176,4 +176,5 @@ def add_evaluate_tab(database: Path, cache: MatcherCache, scratch: str) -> None:
             [project_name, matchers, model, prealign],
             [table, plot, files, note],
             api_name="evaluate_project",
+            **MATCHING,
         ).then(show_results, plot, [table, plot, files], **private)

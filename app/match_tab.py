@@ -31,7 +31,7 @@ from .match_handlers import (
     show_fusion_controls,
     show_status,
 )
-from .ui_common import close_resource, fov_slider, matcher_choices, prealign_radio
+from .ui_common import MATCHING, close_resource, fov_slider, matcher_choices, prealign_radio
 
 EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "assets" / "examples"
 APP_MODELS = ("affine", "similarity", "homography", "fundamental")
@@ -299,6 +299,7 @@ def add_match_tab(
         ],
         results,
         api_name="match",
+        **MATCHING,
     ).then(show_certainty, outcome_state, certainty_image, **private).then(
         show_fusion_controls, outcome_state, fusion_controls, **private
     ).then(show_status, status_state, status, **private)

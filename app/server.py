@@ -26,7 +26,8 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
 
 
 # The page's few style fixes: file names in full, a compact summary that scrolls its details
-# (so the fusion stays on the first screen), example thumbnails with their captions below.
+# (so the fusion stays on the first screen), example thumbnails with their captions below
+# and under the gallery's floating label, not behind it.
 APP_CSS = """
 #file0 tr.file, #file1 tr.file { display: flex; flex-wrap: wrap; }
 #file0 .filename, #file1 .filename { flex: 1 0 100%; overflow: visible; }
@@ -34,6 +35,7 @@ APP_CSS = """
 #info { max-height: 10.5em; overflow-y: auto; }
 #info p { margin: 0 0 4px; }
 #examples .fixed-height { min-height: 0; }
+#examples .grid-wrap { padding-top: 32px; }
 #examples .thumbnail-item { aspect-ratio: auto; height: auto; }
 #examples .thumbnail-item img { height: 64px; object-fit: contain; }
 li[data-testid="dropdown-option"][aria-label*="weights missing"] { opacity: 0.5; }

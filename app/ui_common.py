@@ -105,6 +105,10 @@ def fov_slider(label: str) -> gr.Slider:
     return gr.Slider(20, 120, value=DEFAULT_FOV_DEG, step=1, label=label)
 
 
+# The events that run a matcher (Match, Suggest, Evaluate) share the server's --concurrency
+# slots: at most that many matchings at once, whatever the tab.
+MATCHING = {"concurrency_id": "matching", "concurrency_limit": "default"}
+
 PREALIGN_CHOICES = [
     ("Global alignment, then matching", "global"),
     ("None", "none"),

@@ -46,8 +46,8 @@ def test_view_pixels_and_image_pixels_map_both_ways(zoom):
 def test_zoomed_clicks_place_subpixel_landmarks_and_select_move_redo(opened):
     session, store, pair = opened
     session.click(store, 0, 100, 100, "ann")  # view = image at zoom 1 (640 px wide)
-    session.set_zoom(1, 8)
-    session.centre[1] = (300.0, 200.0)
+    session.zoom_to(1, 8)
+    session.pan(1, 0.1, 0.2)  # centre (300, 200)
     message = session.click(store, 1, 321, 162, "ann")  # 8 view px per image px
     assert message == "Added landmark 1."
     (mark,) = store.landmarks(pair)
@@ -64,6 +64,36 @@ def test_zoomed_clicks_place_subpixel_landmarks_and_select_move_redo(opened):
         session.delete_selected(store, "ann")
     with pytest.raises(StoreError, match="no landmark in row 5"):
         session.select_row(store, 4)
+
+
+def test_a_click_at_zoom_leaves_the_view_and_the_slider_zooms_about_its_centre(opened):
+    session, store, pair = opened
+    assert session.zoom_to(0, 2) == (
+        "Image 0 zoomed 2x about the view's centre; showing x 160.0-480.0, y 120.0-360.0."
+    )
+    session.pan(0, 0.25, 0)
+    view0 = session.viewport(0)
+    assert (view0.left, view0.top) == (80, 120)
+    # at (80 + 100.5 / 2 - 0.5, 120 + 400.5 / 2 - 0.5)
+    assert session.click(store, 0, 100, 400, "ann").startswith("Point in image 0 at (129.8, 319.8)")
+    assert session.viewport(0) == view0
+    session.click(store, 1, 500, 60, "ann")  # zoom 1: view pixels are image pixels
+    (mark,) = store.landmarks(pair)
+    assert (mark.x0, mark.y0, mark.x1, mark.y1) == (129.75, 319.75, 500, 60)
+    assert session.viewport(0) == view0
+
+    session.zoom_to(1, 4)  # x 240-400, y 180-300: the partner (500, 60) is outside
+    assert "Selected landmark 1" in session.click(store, 0, 100, 400, "ann")  # its marker
+    assert session.viewport(0) == view0  # the view clicked stays ...
+    view1 = session.viewport(1)  # ... the other brings the partner in
+    assert (view1.left, view1.top) == (420, 0) and view1.to_view(500, 60) == (321.5, 241.5)
+    assert session.click(store, 1, 300, 100, "ann") == "Moved landmark 1 in image 1."
+    assert session.viewport(1) == view1
+    session.click(store, 0, 100, 400, "ann")  # the partner is in sight: nothing moves
+    assert (session.viewport(0), session.viewport(1)) == (view0, view1)
+
+    session.zoom_to(0, 4)
+    assert session.viewport(0).centre == view0.centre == (240, 240)
 
 
 def test_annotators_are_compared_on_the_same_pair(opened):

@@ -272,3 +272,35 @@ def test_wheel_zooms_about_the_pointer_and_a_drag_pans_without_a_landmark(page, 
     scrolled = page.evaluate("window.scrollY")
     page.mouse.wheel(0, 200)
     page.wait_for_function("y => window.scrollY > y", arg=scrolled)
+
+
+def changed_box(old: np.ndarray, new: np.ndarray) -> tuple[int, int, int, int]:
+    """(left, top, right, bottom) of the view pixels that differ between two views."""
+    ys, xs = np.nonzero(np.any(old != new, axis=2))
+    return xs.min(), ys.min(), xs.max(), ys.max()
+
+
+def test_a_click_at_zoom_2_places_the_landmark_and_leaves_the_view(page, tmp_path):
+    open_pair(page, tmp_path, "click-zoom-test", seed=16)
+    image0 = np.asarray(Image.open(tmp_path / "pair16_0.png").convert("RGB"))
+    page.locator("#view0").evaluate("e => e.scrollIntoView({block: 'center'})")
+    before = shown_pixels(page, "view0")
+    zoom = page.get_by_label("Zoom image 0").first  # the slider's number box
+    zoom.fill("2")
+    zoom.blur()  # the slider releases: its number box loses focus
+    wait_status(page, r"Image 0 zoomed 2x about the view's centre; showing x 160\.0-480\.0")
+    zoomed = shown_pixels(page, "view0", before)
+    np.testing.assert_array_equal(zoomed, nearest_view(image0, 160, 120, 2))
+
+    click_image(page, "view0", 100, 400)  # image (160 + 100.5 / 2 - 0.5, 120 + 400.5 / 2 - 0.5)
+    wait_status(page, r"Point in image 0 at \(209\.8, 319\.8\)")
+    clicked = shown_pixels(page, "view0", zoomed)
+    left, top, right, bottom = changed_box(zoomed, clicked)  # only the cross, where clicked
+    assert 88 <= left and right <= 112 and 388 <= top and bottom <= 412
+    page.screenshot(path=str(SCREENSHOTS / "annotate_click_at_zoom.png"))
+    click_image(page, "view1", 300, 200)
+    wait_status(page, "Added landmark 1")
+    assert wait_rows(page, 1)[0][1:5] == ["209.75", "319.75", "300", "200"]
+    marked = shown_pixels(page, "view0", clicked)
+    left, top, right, bottom = changed_box(zoomed, marked)  # the marker "1", the view as it was
+    assert 88 <= left and right <= 130 and 375 <= top and bottom <= 412

@@ -77,7 +77,7 @@ def test_zoom_stops_at_the_sliders_range():
 
 def test_a_pan_follows_the_drag_and_stops_at_the_edges():
     session = session_of()
-    session.set_zoom(0, 4)  # a 160 x 120 crop, centred
+    session.zoom_to(0, 4)  # a 160 x 120 crop, centred
     assert (session.viewport(0).left, session.viewport(0).top) == (240, 180)
     message = session.pan(0, 0.25, -0.5)  # dragged right a quarter, up a half
     view = session.viewport(0)
@@ -92,7 +92,7 @@ def test_a_pan_follows_the_drag_and_stops_at_the_edges():
     session.pan(0, -100, -100)
     view = session.viewport(0)
     assert (view.left + view.width, view.top + view.height) == (640, 480)
-    session.set_zoom(1, 1)
+    session.zoom_to(1, 1)
     session.pan(1, 0.3, 0.3)  # nothing to pan at zoom 1
     assert (session.viewport(1).left, session.viewport(1).top) == (0, 0)
 

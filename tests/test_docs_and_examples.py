@@ -6,7 +6,9 @@ from evaluation.formats import read_anhir
 from matchers import create_matcher, load_image
 from matchers.geometry import EstimatorOptions
 from matchers.metrics import landmark_error
+from matchers.pipeline import match_pair
 from matchers.registry import markdown_table
+from matchers.settings import MatchSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "assets" / "examples"
@@ -36,6 +38,20 @@ def test_quick_start_pair_is_registered_by_the_default_matcher():
     landmarks1 = read_anhir(EXAMPLES / "birl_shapes_reference.csv")
     error = landmark_error(fit.matrix, landmarks0, landmarks1)
     assert fit.success and error < 5.0, f"landmark error {error:.1f} px"
+
+
+def test_the_histology_example_registers_with_the_defaults():
+    """Stain to stain (haematoxylin onto DAB) through the default pipeline: the landmarks
+    of the map the pair was made with land within 2 px."""
+    image0 = load_image(EXAMPLES / "histology_h_moving.jpg")
+    image1 = load_image(EXAMPLES / "histology_dab_fixed.jpg")
+    settings = MatchSettings()
+    outcome = match_pair(image0, image1, create_matcher(settings.matcher), settings)
+    landmarks0 = read_anhir(EXAMPLES / "histology_h_moving.csv")
+    landmarks1 = read_anhir(EXAMPLES / "histology_dab_fixed.csv")
+    assert outcome.geometry.success and outcome.geometry.num_inliers > 50
+    error = landmark_error(outcome.geometry.matrix, landmarks0, landmarks1)
+    assert error < 2.0, f"landmark error {error:.1f} px"
 
 
 def test_readme_library_snippet_runs(capsys, monkeypatch):

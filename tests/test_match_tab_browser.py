@@ -126,7 +126,10 @@ def test_the_registration_comes_first_and_file_names_are_readable(page, tmp_path
 def test_the_examples_gallery_shows_labelled_thumbnails_and_loads_a_pair(page):
     gallery = page.locator("#examples")
     gallery.locator("img").first.wait_for()
-    assert gallery.locator("img").count() == 5
+    label = gallery.locator("label").first.bounding_box()
+    first = gallery.locator(".thumbnail-item").first.bounding_box()
+    assert first["y"] >= label["y"] + label["height"]  # below the gallery's label, not behind
+    assert gallery.locator("img").count() == 6
     assert "Medical: CT - MR" in gallery.inner_text()
     gallery.get_by_text("Medical: CT - MR").click()
     page.locator("#preview1 img").first.wait_for()
