@@ -6,6 +6,9 @@ renders DepthAnything depth. Those weights are not available here; these are han
 substitutes, each a plain function (image, depth, rng) -> image:
   thermal    heat-like: smooth, low texture, brightness from a random mix of inverted
              luminance and a blurred "emissivity" pattern, sensor noise
+  thermal_fitted  the same family with the luminance inverted only in some regions, its
+             parameter ranges fitted to real visible/thermal pairs
+             (assets/stimulus/thermal_fitted.json, made by pretrain.stimulus_fit)
   night      low light: darkened with a gamma curve, blue cast, glowing bright spots, noise
   depth      the source's ground-truth depth rendered as grey (near bright); only where
              the pair has depth, else skipped
@@ -25,8 +28,11 @@ the config (see ``resolve``).
 
 from __future__ import annotations
 
+import functools
 import importlib
+import json
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -62,6 +68,50 @@ def thermal(image, depth, rng):
     heat = cv2.GaussianBlur(heat, (0, 0), rng.uniform(0.8, 2.0))
     heat = (heat - heat.min()) / (np.ptp(heat) + 1e-6)
     return _rgb(heat + _noise(grey.shape, rng, 0.02))
+
+
+THERMAL_FITTED = Path(__file__).resolve().parents[1] / "assets" / "stimulus" / "thermal_fitted.json"
+
+# thermal_ranged's parameters: name -> the widest range a fit may give it
+THERMAL_BOUNDS = {
+    "detail": (0.5, 8.0),  # sigma (px) of the blur that removes the luminance's fine texture
+    "inverted": (0.0, 1.0),  # chance that a region's luminance is inverted
+    "regions": (1.0, 8.0),  # polarity regions per side (rounded)
+    "mix": (0.0, 1.0),  # weight of the luminance against the emissivity pattern
+    "emissivity": (0.02, 0.25),  # sigma of the emissivity blobs, in image heights
+    "blur": (0.3, 3.0),  # sigma (px) of the final blur
+    "noise": (0.0, 0.08),  # sd of the sensor noise (intensities in [0, 1])
+}
+
+
+def thermal_ranged(image: np.ndarray, rng: np.random.Generator, ranges: Mapping) -> np.ndarray:
+    """thermal with every parameter of THERMAL_BOUNDS drawn uniformly from its
+    ``ranges[name] = (low, high)``: heat is luminance, inverted in a random subset of a
+    regions x regions grid (blended bilinearly across cells), mixed with emissivity."""
+    draw = {name: rng.uniform(*ranges[name]) for name in THERMAL_BOUNDS}
+    grey = _luminance(image)
+    smooth = cv2.GaussianBlur(grey, (0, 0), draw["detail"])
+    cells = max(1, round(draw["regions"]))
+    flipped = (rng.random((cells, cells)) < draw["inverted"]).astype(np.float32)
+    flipped = cv2.resize(flipped, grey.shape[::-1], interpolation=cv2.INTER_LINEAR)
+    luminance = flipped * (1 - smooth) + (1 - flipped) * smooth
+    emissivity = rng.random(grey.shape, np.float32)
+    emissivity = cv2.GaussianBlur(emissivity, (0, 0), grey.shape[0] * draw["emissivity"])
+    emissivity = (emissivity - emissivity.min()) / (np.ptp(emissivity) + 1e-6)
+    heat = draw["mix"] * luminance + (1 - draw["mix"]) * emissivity
+    heat = cv2.GaussianBlur(heat, (0, 0), draw["blur"])
+    heat = (heat - heat.min()) / (np.ptp(heat) + 1e-6)
+    return _rgb(heat + _noise(grey.shape, rng, draw["noise"]))
+
+
+@functools.cache
+def fitted_thermal_ranges(path: Path = THERMAL_FITTED) -> dict:
+    """The parameter ranges of a fitted thermal stimulus file."""
+    return {k: tuple(v) for k, v in json.loads(Path(path).read_text())["ranges"].items()}
+
+
+def thermal_fitted(image, depth, rng):
+    return thermal_ranged(image, rng, fitted_thermal_ranges())
 
 
 def night(image, depth, rng):
@@ -154,6 +204,7 @@ GENERATORS: Mapping[str, Generator] = {
     "remap": remap,
     "speckle": speckle,
     "pseudocolour": pseudocolour,
+    "thermal_fitted": thermal_fitted,
 }
 
 
