@@ -32,8 +32,8 @@ APP_CSS = """
 #file0 tr.file, #file1 tr.file { display: flex; flex-wrap: wrap; }
 #file0 .filename, #file1 .filename { flex: 1 0 100%; overflow: visible; }
 #file0 .stem, #file1 .stem { white-space: normal; overflow-wrap: anywhere; overflow: visible; }
-#info { max-height: 10.5em; overflow-y: auto; }
-#info p { margin: 0 0 4px; }
+#info { max-height: 10.5em; overflow-y: auto; line-height: 1.5; }
+#info p { margin: 0; }
 #examples .fixed-height { min-height: 0; }
 #examples .grid-wrap { padding-top: 32px; }
 #examples .thumbnail-item { aspect-ratio: auto; height: auto; }

@@ -100,8 +100,7 @@ def draw_matches(
         cv2.circle(canvas, a, radius, color, -1, cv2.LINE_AA)
         cv2.circle(canvas, b, radius, color, -1, cv2.LINE_AA)
     if text:
-        (_, text_height), _ = cv2.getTextSize(text, _FONT, 0.6, 1)
-        put_label(canvas, text, (8, canvas.shape[0] - text_height - 10))
+        put_caption(canvas, text)
     return canvas
 
 
@@ -156,8 +155,7 @@ def draw_epipolar(
     canvas[:, : left.shape[1]] = left
     canvas[:, left.shape[1] + _GAP :] = right
     if text:
-        (_, text_height), _ = cv2.getTextSize(text, _FONT, 0.6, 1)
-        put_label(canvas, text, (8, canvas.shape[0] - text_height - 10))
+        put_caption(canvas, text)
     return canvas
 
 
@@ -175,6 +173,14 @@ def draw_keypoints(image: np.ndarray, points: np.ndarray, color=(255, 220, 0), r
     for x, y in np.asarray(points).reshape(-1, 2):
         cv2.circle(canvas, (round(x), round(y)), radius, color, -1, cv2.LINE_AA)
     return canvas
+
+
+def put_caption(canvas: np.ndarray, text: str) -> None:
+    """``text`` in the bottom-left corner, its size growing with the canvas width past
+    900 px, so it stays legible when the page shows the canvas shrunk; draws in place."""
+    scale = max(0.6, canvas.shape[1] / 900)
+    (_, text_height), _ = cv2.getTextSize(text, _FONT, scale, 1)
+    put_label(canvas, text, (8, canvas.shape[0] - text_height - 10), scale)
 
 
 def put_label(canvas: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.6) -> None:
