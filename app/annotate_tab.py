@@ -116,7 +116,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
     def on_add_pair(session, file0, file1, name):
         if not session.project:
             raise gr.Error("Open a project first.")
-        return add_and_open(session, file0, file1, name)
+        return *add_and_open(session, file0, file1, name), gr.Accordion(open=False)
 
     def add_and_open(session, file0, file1, name):
         if not file0 or not file1:
@@ -257,7 +257,8 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
             with gr.Column(scale=2):
                 pair = gr.Dropdown(label="Pair", choices=[], elem_id="pair")
                 next_pair = gr.Button("Next pair", elem_id="next_pair")
-            with gr.Accordion("Add a pair", open=True):
+            # Closed unless adding, so that the views of an open pair are on the first screen.
+            with gr.Accordion("Add a pair", open=False) as adding:
                 with gr.Row():
                     upload0 = gr.File(label="Image 0 (moving)", elem_id="annotate_file0")
                     upload1 = gr.File(label="Image 1 (fixed)", elem_id="annotate_file1")
@@ -376,7 +377,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         added = add_pair_button.click(
             on_add_pair,
             [session, upload0, upload1, pair_name],
-            [*outputs, pair, first, second],
+            [*outputs, pair, first, second, adding],
             **private,
         )
         inbox = [gr.File(visible=False) for _ in (0, 1)]  # a pair the Match tab sends

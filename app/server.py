@@ -29,9 +29,11 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
 # (so the fusion stays on the first screen), example thumbnails with their captions below
 # and under the gallery's floating label, not behind it.
 APP_CSS = """
-#file0 tr.file, #file1 tr.file { display: flex; flex-wrap: wrap; }
-#file0 .filename, #file1 .filename { flex: 1 0 100%; overflow: visible; }
-#file0 .stem, #file1 .stem { white-space: normal; overflow-wrap: anywhere; overflow: visible; }
+:is(#file0, #file1, #annotate_file0, #annotate_file1) tr.file { display: flex; flex-wrap: wrap; }
+:is(#file0, #file1, #annotate_file0, #annotate_file1) .filename {
+  flex: 1 0 100%; overflow: visible; }
+:is(#file0, #file1, #annotate_file0, #annotate_file1) .stem {
+  white-space: normal; overflow-wrap: anywhere; overflow: visible; }
 #info { max-height: 10.5em; overflow-y: auto; line-height: 1.5; }
 #info p { margin: 0; }
 #examples .fixed-height { min-height: 0; }

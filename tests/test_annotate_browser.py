@@ -80,6 +80,13 @@ def open_new_pair(page, annotator: str, name: str, path0, path1) -> None:
     project.press("Enter")
     page.locator("#open_project").click()
     wait_status(page, name)
+    add_pair(page, path0, path1)
+
+
+def add_pair(page, path0, path1) -> None:
+    """Into the open project, through the "Add a pair" section (closed until opened)."""
+    if not page.locator("#add_pair").is_visible():
+        page.get_by_text("Add a pair", exact=True).click()
     page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
     page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
     page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from helpers import SCREENSHOTS, write_pair
 from PIL import Image
-from test_annotate_browser import click_image, wait_rows, wait_status
+from test_annotate_browser import click_image, open_new_pair, wait_rows, wait_status
 
 from app.annotate_gestures import NOTCH
 from matchers.geometry import warp_points
@@ -22,18 +22,7 @@ pytestmark = pytest.mark.browser
 def open_pair(page, tmp_path, project_name: str, seed: int = 5):
     """A new project with a synthetic pair added and opened; returns H_0to1."""
     path0, path1, H = write_pair(tmp_path, 640, 480, seed=seed)
-    page.get_by_role("tab", name="Annotate").click()
-    page.locator("#annotator input, #annotator textarea").first.fill("Dr. Test")
-    project = page.locator("#project input")
-    project.fill(project_name)
-    project.press("Enter")
-    page.locator("#open_project").click()
-    wait_status(page, project_name)
-    page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
-    page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
-    page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()
-    page.locator("#add_pair").click()
-    wait_status(page, "Opened")
+    open_new_pair(page, "Dr. Test", project_name, path0, path1)
     return H
 
 
