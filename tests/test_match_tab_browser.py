@@ -167,3 +167,32 @@ def test_evaluate_offers_installed_matchers_and_the_projects_model(page, app_dat
     assert "1 pair of one-pair scored with the affine model" in text
     page.locator("#eval_table").wait_for(state="visible")
     page.screenshot(path=str(SCREENSHOTS / "evaluate_one_pair.png"), full_page=True)
+
+
+def test_the_match_count_is_readable_and_the_lines_are_a_subset(page, tmp_path):
+    """The matches view draws at most 200 lines and its caption says how many of how many,
+    in the bottom-left corner (clear of the panel's label), at least 10 px high on screen."""
+    import cv2
+    import numpy as np
+
+    from matchers.render import put_caption
+
+    count = matched(page, tmp_path)
+    assert count > 200  # so that the view shows a subset
+    panel = page.locator("#matches")
+    panel.scroll_into_view_if_needed()
+    assert "at most 200 drawn" in panel.inner_text()
+    image = panel.locator("img").first
+    response = page.request.get(image.get_attribute("src"))
+    shown = cv2.imdecode(np.frombuffer(response.body(), np.uint8), cv2.IMREAD_COLOR)
+    canvas = shown[:-40]  # the 40-px legend strip below
+    caption = np.zeros_like(canvas)
+    put_caption(caption, f"showing 200 of {count} matches")
+    strokes = (caption >= 235).all(axis=2)
+    assert ((canvas[strokes] >= 200).all(axis=1)).mean() > 0.9  # the page shows that caption
+    rows = np.where(strokes.any(axis=1))[0]
+    assert rows[0] > canvas.shape[0] / 2  # the bottom half: the label chip is at the top
+    scale = image.bounding_box()["width"] / shown.shape[1]
+    height = (rows[-1] - rows[0] + 1) * scale
+    print(f"caption {height:.1f} px high on screen ({count} matches, 200 drawn)")
+    assert height >= 10
