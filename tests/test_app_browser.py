@@ -2,6 +2,7 @@
 
 import csv
 import io
+import json
 import re
 import time
 import zipfile
@@ -11,6 +12,7 @@ import pytest
 from helpers import SCREENSHOTS, offline_page, write_pair
 from PIL import Image
 
+from app.cli import main as cli
 from matchers.registry import DEFAULT_MATCHER
 
 pytestmark = pytest.mark.browser
@@ -89,6 +91,17 @@ def test_match_reestimate_overlays_and_export(page, tmp_path):
     assert len(rows) == count
     assert sum(int(r["inlier"]) for r in rows) == inliers
     assert {"transform.json", "warped.png", "fusion_checkerboard.png"} <= set(archive.namelist())
+
+    # The export replays: its settings.json gives the same matches and fit from the CLI.
+    settings = tmp_path / "settings.json"
+    settings.write_bytes(archive.read("settings.json"))
+    assert json.loads(settings.read_text())["estimator"]["model"] == "homography"
+    replay = tmp_path / "replay"
+    command = ["match", str(path0), str(path1), "--settings", str(settings), "--out", str(replay)]
+    assert cli(command) == 0
+    assert (replay / "matches.csv").read_bytes() == archive.read("matches.csv")
+    exported = json.loads(archive.read("transform.json"))
+    assert json.loads((replay / "transform.json").read_text())["matrix"] == exported["matrix"]
 
 
 def test_example_gallery_and_a_bad_upload(page, tmp_path):
