@@ -101,6 +101,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 [],
                 None,
                 f"Project **{name}** is open; add a pair or pick one.",
+                gr.Accordion(open=not store.pairs(name)),  # a new project: adding comes first
             )
 
     @user_errors
@@ -370,7 +371,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
         opened = open_button.click(
             on_open_project,
             [session, project_name],
-            [session, project_name, pair, view0, view1, table, overlay, status],
+            [session, project_name, pair, view0, view1, table, overlay, status, adding],
             **private,
         )
         samples_button.click(on_samples, session, [project_name, status], **private)

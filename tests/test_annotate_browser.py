@@ -6,6 +6,7 @@ import csv
 import numpy as np
 import pytest
 from helpers import SCREENSHOTS, offline_page, write_pair
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from matchers.geometry import warp_points
 
@@ -84,8 +85,11 @@ def open_new_pair(page, annotator: str, name: str, path0, path1) -> None:
 
 
 def add_pair(page, path0, path1) -> None:
-    """Into the open project, through the "Add a pair" section (closed until opened)."""
-    if not page.locator("#add_pair").is_visible():
+    """Into the open project, through the "Add a pair" section (open on a new project,
+    closed after a pair is added)."""
+    try:
+        page.locator("#add_pair").wait_for(state="visible", timeout=3_000)
+    except PlaywrightTimeout:
         page.get_by_text("Add a pair", exact=True).click()
     page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
     page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
