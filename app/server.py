@@ -26,8 +26,8 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
 
 
 # The page's few style fixes: file names in full, a compact summary that scrolls its details
-# (so the fusion stays on the first screen), example thumbnails with their captions below
-# and under the gallery's floating label, not behind it.
+# (so the fusion stays on the first screen), example thumbnails with their captions below,
+# and the gallery and the Annotate views under their floating labels, not behind them.
 APP_CSS = """
 :is(#file0, #file1, #annotate_file0, #annotate_file1) tr.file { display: flex; flex-wrap: wrap; }
 :is(#file0, #file1, #annotate_file0, #annotate_file1) .filename {
@@ -38,6 +38,7 @@ APP_CSS = """
 #info p { margin: 0; }
 #examples .fixed-height { min-height: 0; }
 #examples .grid-wrap { padding-top: 32px; }
+#view0 .image-container, #view1 .image-container { padding-top: 30px; }
 #examples .thumbnail-item { aspect-ratio: auto; height: auto; }
 #examples .thumbnail-item img { height: 64px; object-fit: contain; }
 li[data-testid="dropdown-option"][aria-label*="weights missing"] { opacity: 0.5; }
