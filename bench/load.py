@@ -1,6 +1,6 @@
-"""The app under load: ``matchanything serve`` on 127.0.0.1 driven by concurrent
-gradio_client sessions for a while, with its latency per action and its memory and open
-files over time. Exits 1 on any failed request, on memory that keeps growing, or on an
+"""The app under load: ``matchanything serve`` on 127.0.0.1 driven by concurrent sessions
+for a while, with its latency per action, its memory, open files and child processes over
+time. Exits 1 on any failed request, on memory that keeps growing, or on an
 unclean stop (exit status, scratch left).
 
 Each session loops over a fixed mix until the time is up, one of each per round:
