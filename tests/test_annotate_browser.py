@@ -2,6 +2,7 @@
 undoes landmarks, accepts a predicted partner and a matcher's suggestion, exports ANHIR."""
 
 import csv
+import re
 
 import numpy as np
 import pytest
@@ -76,12 +77,24 @@ def open_new_pair(page, annotator: str, name: str, path0, path1) -> None:
     """As an annotator: open project ``name`` in the Annotate tab, add the pair and open it."""
     page.get_by_role("tab", name="Annotate").click()
     page.locator("#annotator input, #annotator textarea").first.fill(annotator)
-    project = page.locator("#project input")
-    project.fill(name)
-    project.press("Enter")
-    page.locator("#open_project").click()
-    wait_status(page, name)
+    open_project(page, name)
     add_pair(page, path0, path1)
+
+
+def open_project(page, name: str) -> None:
+    """Type ``name`` into the project box and press Open project (again if the click beat
+    the box taking the name)."""
+    project = page.locator("#project input")
+    for attempt in range(3):
+        project.fill(name)
+        project.press("Enter")
+        page.locator("#open_project").click()
+        try:
+            wait_status(page, f"Project \\*?\\*?{re.escape(name)}", timeout=15_000)
+            return
+        except PlaywrightTimeout:
+            if attempt == 2:
+                raise
 
 
 def add_pair(page, path0, path1) -> None:
@@ -180,11 +193,7 @@ def test_sample_project_qa_and_evaluation(page, data_dir):
     page.get_by_role("tab", name="Annotate").click()
     page.locator("#samples").click()
     wait_status(page, "Sample projects ready: birl")
-    project = page.locator("#project input")
-    project.fill("birl")
-    project.press("Enter")
-    page.locator("#open_project").click()
-    wait_status(page, "Project \\*?\\*?birl")
+    open_project(page, "birl")
     page.locator("#pair input").click()
     page.get_by_role("option", name="Rat-Kidney_PanCytokeratin->Rat-Kidney_HE").click()
     wait_status(page, "Opened Rat-Kidney")
