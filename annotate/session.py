@@ -14,7 +14,7 @@ import numpy as np
 
 from matchers.base import Matcher
 from matchers.imageio import load_image
-from matchers.pipeline import chance_warning, match_pair, turn_note
+from matchers.pipeline import chance_warning, match_pair
 from matchers.prepare import to_grey
 from matchers.settings import MatchSettings
 
@@ -248,7 +248,7 @@ class AnnotateSession:
         _, points0, _ = self.points(store)
         model = "homography" if self.qa_model == "homography" else "affine"
         outcome = match_pair(*self.images, matcher, settings.with_estimator(model=model))
-        matches, geometry, turn = outcome.matches, outcome.geometry, outcome.turn
+        matches, geometry = outcome.matches, outcome.geometry
         if outcome.global_only:
             self.suggestions = []
             return (
@@ -262,9 +262,7 @@ class AnnotateSession:
         self.suggestions = [tuple(row) for row in rows]
         message = (
             f"{len(rows)} suggestions from {len(matches)} matches "
-            f"({geometry.num_inliers} {model} inliers"
-            + (f"; {turn_note(turn)}" if turn else "")
-            + "): accept or reject S1."
+            f"({geometry.num_inliers} {model} inliers): accept or reject S1."
         )
         warning = chance_warning(geometry, outcome.chance_inliers)
         return f"{message} ⚠ {warning}" if warning else message

@@ -12,7 +12,7 @@ from annotate.evaluate import PROJECT_MODELS, project_dataset, project_model
 from annotate.store import LandmarkStore
 from evaluation.report import write_reports
 from evaluation.runner import dataset_settings, evaluate, summarize
-from matchers.hub import weight_status
+from matchers.hub import lacking
 from matchers.metrics import THRESHOLDS
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
@@ -52,14 +52,15 @@ def usable_matchers() -> tuple[list[tuple[str, str]], str]:
     usable, missing = [], []
     for name, info in REGISTRY.items():
         if info.missing_weights():
-            missing.append(f"{info.display_name} ({weight_status(name)})")
+            files = " and ".join(f"{f.official} (`{f.name}`)" for f in lacking(name))
+            missing.append(f"{info.display_name} lacks {files}")
         else:
             usable.append((f"{info.display_name} ({info.kind})", name))
     if not missing:
         return usable, ""
     return usable, (
         f"Not offered, their weights are not installed: {'; '.join(missing)}. "
-        "`matchanything weights download NAME` fetches them."
+        "`matchanything weights download NAME` fetches each file by the name in backticks."
     )
 
 

@@ -24,7 +24,6 @@ from matchers.pipeline import PairOutcome, match_pair, reestimate
 from matchers.prealign import HYPOTHESES
 from matchers.reconstruction import intrinsics_for, two_view_scene
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, MatcherCache
-from matchers.rotation import TURNS
 from matchers.settings import DEFAULT_PREALIGN, MatchSettings
 from matchers.weights import WeightsError
 
@@ -91,7 +90,7 @@ def stale(outcome, matcher, resize_max, match_threshold, max_matches, prealign, 
 
 def matchings(prealign: str) -> int:
     """The most times a pre-alignment matches the pair."""
-    return {"global": HYPOTHESES + 1, "quarter-turns": len(TURNS)}.get(prealign, 1)
+    return HYPOTHESES + 1 if prealign == "global" else 1
 
 
 def remove_folder(folder: str | None) -> None:

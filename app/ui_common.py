@@ -112,7 +112,6 @@ MATCHING = {"concurrency_id": "matching", "concurrency_limit": "default"}
 PREALIGN_CHOICES = [
     ("Global alignment, then matching", "global"),
     ("None", "none"),
-    ("Quarter turns of image 0 (4x the time)", "quarter-turns"),
 ]
 
 

@@ -1,8 +1,9 @@
 """Check a corner-protocol dataset's ground truth against two independent registrations.
 
 Per pair, image 0 is registered to image 1 by methods that share no code:
-(a) each matcher and the evaluation's RANSAC fit (what ``matchanything eval`` scores,
-``--rotation-search`` as its flag of that name), and
+(a) each matcher through the evaluation's pipeline (what ``matchanything eval`` scores: the
+default global pre-alignment, the matcher, the RANSAC fit; ``--prealign none`` matches the pair
+as given, keeping (a) free of any orientation search), and
 (b) an exhaustive search over similarity transforms (rotation and scale on a grid, then a
 finer one; translation by FFT cross-correlation) of the polarity-blind gradient-orientation
 field (the doubled angle of the gradient, weighted by the square root of its magnitude),
@@ -14,7 +15,7 @@ truth does not describe the images (SRIF Optical-SAR: see docs/evaluation.md).
 
     python bench/gt_consistency.py ../shared/data/multimodal/srif/Optical-SAR
         ../shared/data/multimodal/srif/Optical-Optical [--pairs 1-10]
-        [--matcher eloftr-tiny --matcher sift ...] [--rotation-search]
+        [--matcher eloftr-tiny --matcher sift ...] [--prealign global|none]
 """
 
 from __future__ import annotations
@@ -107,15 +108,17 @@ def main() -> None:
     parser.add_argument("folders", nargs="+")
     parser.add_argument("--pairs", default="1-10")
     parser.add_argument("--matcher", action="append", help="repeatable (default: eloftr-tiny)")
-    parser.add_argument("--rotation-search", action="store_true")
+    parser.add_argument(
+        "--prealign", choices=("global", "none"), default="global", help="as matchanything eval"
+    )
     args = parser.parse_args()
 
     from evaluation.datasets import discover, parse_positions
-    from evaluation.runner import load_pair_images
-    from matchers.geometry import EstimatorOptions
+    from evaluation.runner import dataset_settings, load_pair_images
     from matchers.metrics import corner_error
+    from matchers.pipeline import match_pair
     from matchers.registry import create_matcher
-    from matchers.rotation import match_maybe_turned
+    from matchers.settings import MatchSettings
 
     matchers = {name: create_matcher(name) for name in args.matcher or ["eloftr-tiny"]}
     for folder in args.folders:
@@ -123,13 +126,17 @@ def main() -> None:
             if dataset.protocol != "corners":
                 continue
             dataset = dataset.select(parse_positions(args.pairs))
-            options = EstimatorOptions(model=dataset.model)
+            settings = {
+                name: dataset_settings(MatchSettings(name, prealign=args.prealign), dataset)
+                for name in matchers
+            }
             print(f"\n{dataset.name} (corner distances in px)")
             search_right = 0
             right = dict.fromkeys(matchers, 0)  # within AGREE_PX of the ground truth
             agree = dict.fromkeys(matchers, 0)  # within AGREE_PX of the search
             for pair in dataset.pairs:
-                image0, image1 = (image.rgb for image in load_pair_images(pair))
+                loaded = load_pair_images(pair)
+                image0, image1 = (image.rgb for image in loaded)
                 w0, h0 = image0.shape[1], image0.shape[0]
                 found = search_transform(image0, image1)
                 search_vs_gt = corner_error(found, pair.H_0to1, w0, h0)
@@ -140,10 +147,7 @@ def main() -> None:
                     flush=True,
                 )
                 for name, matcher in matchers.items():
-                    matches, _ = match_maybe_turned(
-                        matcher, image0, image1, options, args.rotation_search
-                    )
-                    fit = options.fit(matches.kpts0, matches.kpts1, matches.confidence)
+                    fit = match_pair(*loaded, matcher, settings[name]).geometry
                     vs_gt = corner_error(fit.matrix, pair.H_0to1, w0, h0)
                     vs_search = corner_error(fit.matrix, found, w0, h0)
                     right[name] += vs_gt < AGREE_PX

@@ -48,8 +48,8 @@ def format_table(summaries: Sequence[Summary], thresholds=THRESHOLDS) -> str:
 
 
 def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
-    """One row per pair: matches, inliers (and by chance), error, rTRE, time, the turn of
-    image 0 a rotation search chose."""
+    """One row per pair: matches, inliers (and by chance), error, rTRE, time, why a fit
+    failed."""
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(
@@ -66,7 +66,6 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                 "rtre_nonrigid_mean",
                 "rtre_nonrigid_median",
                 "seconds",
-                "rotation_deg",
                 "reason",
             ]
         )
@@ -85,7 +84,6 @@ def write_pairs_csv(results: Sequence[PairResult], path: Path) -> None:
                     "" if r.rtre_nonrigid is None else f"{r.rtre_nonrigid['mean']:.6f}",
                     "" if r.rtre_nonrigid is None else f"{r.rtre_nonrigid['median']:.6f}",
                     f"{r.seconds:.3f}",
-                    "" if r.turns is None else 90 * r.turns,
                     r.reason,
                 ]
             )

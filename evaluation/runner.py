@@ -45,7 +45,6 @@ class PairResult:
     error: float  # pixels; inf when the fit failed
     reason: str  # why the fit failed, empty otherwise
     seconds: float  # matching time
-    turns: int | None = None  # quarter turns of image 0 the rotation search chose (None: off)
     rtre: dict[str, float] | None = None  # landmark datasets with a diagonal only
     rtre_nonrigid: dict[str, float] | None = None  # the same after B-spline registration
 
@@ -120,7 +119,6 @@ def evaluate_pair(
         error if np.isfinite(error) else float("inf"),
         geometry.reason,
         outcome.match_seconds,
-        None if outcome.turn is None else outcome.turn.turns,
         rtre,
         rtre_nonrigid,
     )

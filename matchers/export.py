@@ -98,9 +98,6 @@ def transform_json(outcome: PairOutcome) -> dict:
         },
         "image0": {"width": outcome.image0.width, "height": outcome.image0.height},
         "image1": {"width": outcome.image1.width, "height": outcome.image1.height},
-        "rotation_search": None
-        if outcome.turn is None
-        else {"degrees": outcome.turn.degrees, "inliers_at_0_90_180_270": outcome.turn.inliers},
         "prealignment": None if outcome.prealignment is None else prealignment_json(outcome),
     }
 

@@ -23,7 +23,6 @@ from .imageio import LoadedImage
 from .prealign import Prealignment, register
 from .prepare import as_rgb
 from .reliability import beats_chance, squash_ratio
-from .rotation import TurnChoice, match_maybe_turned
 from .settings import MatchSettings
 from .types import Matches
 
@@ -39,7 +38,6 @@ class PairOutcome:
     geometry: Geometry
     match_seconds: float
     estimate_seconds: float
-    turn: TurnChoice | None = None  # the quarter-turn search's choice, when one ran
     prealignment: Prealignment | None = None  # the global pre-alignment's record, when one ran
     device: str = "cpu"  # where the matcher ran
 
@@ -133,24 +131,15 @@ def match_pair(
     ``settings.estimator``; ``progress(fraction, stage)`` hears from matchers that report
     their stages."""
     start = time.perf_counter()
-    turn = prealignment = None
+    prealignment = None
     if settings.prealign == "global":
         matches, prealignment = register(
             matcher, image0.rgb, image1.rgb, settings.estimator, settings.K0, settings.K1, progress
         )
     else:
-        matches, turn = match_maybe_turned(
-            matcher,
-            image0.rgb,
-            image1.rgb,
-            settings.estimator,
-            settings.prealign == "quarter-turns",
-            settings.K0,
-            settings.K1,
-            progress,
-        )
+        matches = matcher.match(image0.rgb, image1.rgb, progress)
     seconds = time.perf_counter() - start
-    outcome = _fitted(image0, image1, settings, matches, seconds, turn, prealignment)
+    outcome = _fitted(image0, image1, settings, matches, seconds, prealignment)
     return replace(outcome, device=str(matcher.device))
 
 
@@ -170,13 +159,12 @@ def reestimate(outcome: PairOutcome, settings: MatchSettings) -> PairOutcome:
         settings,
         outcome.matches,
         outcome.match_seconds,
-        outcome.turn,
         outcome.prealignment,
     )
     return replace(refitted, device=outcome.device)
 
 
-def _fitted(image0, image1, settings, matches, match_seconds, turn, prealignment):
+def _fitted(image0, image1, settings, matches, match_seconds, prealignment):
     start = time.perf_counter()
     estimator = settings.estimator
     if prealignment is not None and prealignment.global_only and estimator.model in PLANAR_MODELS:
@@ -190,7 +178,7 @@ def _fitted(image0, image1, settings, matches, match_seconds, turn, prealignment
         )
     seconds = time.perf_counter() - start
     return PairOutcome(
-        image0, image1, settings, matches, geometry, match_seconds, seconds, turn, prealignment
+        image0, image1, settings, matches, geometry, match_seconds, seconds, prealignment
     )
 
 
@@ -231,17 +219,9 @@ def summary_line(outcome: PairOutcome) -> str:
     )
     if outcome.global_only:
         fit = f"global alignment only, no local matches ({geometry.model} from its similarity)"
-    turn = f"; {turn_note(outcome.turn)}" if outcome.turn else ""
-    if outcome.prealignment:
-        turn += f"; {outcome.prealignment.note()}"
+    prealigned = f"; {outcome.prealignment.note()}" if outcome.prealignment else ""
     return (
         f"{len(outcome.matches)} matches ({outcome.matcher} on {outcome.device}, "
         f"{outcome.match_seconds:.2f} s per pair), "
-        f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms){turn}"
+        f"{fit} ({outcome.estimate_seconds * 1000:.0f} ms){prealigned}"
     )
-
-
-def turn_note(turn: TurnChoice) -> str:
-    """The rotation search's choice in words."""
-    counts = " / ".join(map(str, turn.inliers))
-    return f"image 0 turned {turn.degrees}° matched best (inliers at 0/90/180/270°: {counts})"

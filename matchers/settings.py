@@ -20,9 +20,9 @@ from .geometry import MODELS, SUPPORTED_METHODS, EstimatorOptions
 from .registry import DEFAULT_MATCHER, get_info
 
 # How image 0 is brought near image 1 before matching: by the learning-free global alignment
-# with verification (``prealign``), not at all, or matched at four quarter turns keeping the
-# turn whose fit has the most inliers (``rotation``).
-PREALIGNMENTS = ("global", "none", "quarter-turns")
+# over any rotation, with verification (``prealign``), or not at all.
+PREALIGNMENTS = ("global", "none")
+REMOVED_PREALIGNMENT = "quarter-turns"  # older settings files may still name it
 DEFAULT_PREALIGN = "global"
 SETTINGS_VERSION = 1  # of the dict ``to_dict`` writes
 
@@ -71,6 +71,11 @@ class MatchSettings:
             raise ValueError(
                 f"{estimator.model} supports {SUPPORTED_METHODS[estimator.model]}, "
                 f"not {estimator.method!r}"
+            )
+        if self.prealign == REMOVED_PREALIGNMENT:
+            raise ValueError(
+                f"the {REMOVED_PREALIGNMENT} pre-alignment was removed: the default global "
+                'pre-alignment searches every rotation; use prealign "global"'
             )
         if self.prealign not in PREALIGNMENTS:
             raise ValueError(f"unknown pre-alignment {self.prealign!r}; one of {PREALIGNMENTS}")

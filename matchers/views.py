@@ -126,7 +126,8 @@ def baseline_problem(outcome: PairOutcome, scene_points: int, pose_inliers: int)
 
 def slow_warning(info, matchings: int = 1) -> str | None:
     """The warning shown before a run of a matcher that is slow on a CPU, else None;
-    ``matchings``: how many times the run matches the pair (4 with the rotation search)."""
+    ``matchings``: how many times the run may match the pair (several with the global
+    pre-alignment)."""
     if not info.cpu_seconds:
         return None
     times = f", {matchings} times here" if matchings > 1 else ""
@@ -190,8 +191,6 @@ def info_markdown(outcome: PairOutcome) -> str:
         f"image 0: {image0.name} ({image0.width}×{image0.height}, {image0.original.dtype}) · "
         f"image 1: {image1.name} ({image1.width}×{image1.height}, {image1.original.dtype})"
     )
-    if outcome.turn:
-        lines.append(f"Rotation search: {pipeline.turn_note(outcome.turn)}")
     if outcome.prealignment:
         lines.append(f"Pre-alignment: {outcome.prealignment.note()}")
     return "\n\n".join(lines)
@@ -230,9 +229,10 @@ def status_text(outcome: PairOutcome) -> str:
             "another model, or another matcher."
         )
     if pipeline.reliability_warning(outcome):
+        global_align = "" if outcome.prealignment else ", the global pre-alignment,"
         return (
-            "⚠ The fit looks unreliable (see the summary). Try another matcher, the quarter "
-            "turns pre-alignment, or another model."
+            f"⚠ The fit looks unreliable (see the summary). Try another matcher{global_align} "
+            "or another model."
         )
     return (
         f"✓ {geometry.num_inliers} inliers of {len(outcome.matches)} matches. Changing the "

@@ -131,18 +131,22 @@ def test_suggestions_warn_when_chance_explains_the_fit(opened):
     assert "paired at random: treat this transform as unreliable" in scrambled
 
 
-def test_suggestions_with_rotation_search_say_which_turn_won(tmp_path):
-    path0, path1, _ = write_pair(tmp_path, 640, 480)
+def test_suggestions_on_a_turned_pair_land_on_their_partners(tmp_path):
+    from matchers.geometry import warp_points
+
+    path0, path1, H = write_pair(tmp_path, 640, 480)
     turned = tmp_path / "turned.png"
-    Image.fromarray(np.rot90(np.array(Image.open(path1)))).save(turned)
+    Image.fromarray(np.rot90(np.array(Image.open(path1)))).save(turned)  # counter-clockwise
+    turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 639.0], [0.0, 0.0, 1.0]])
     with LandmarkStore(tmp_path / "gt.sqlite") as store:
         images = [project.import_image(store, path) for path in (path0, turned)]
         session = AnnotateSession()
         session.open_pair(store, store.add_pair("p", "turned", *images))
-        message = session.suggest(
-            store, create_matcher("eloftr-tiny"), MatchSettings(prealign="quarter-turns")
-        )
-    assert "image 0 turned 90° matched best" in message and session.suggestions
+        message = session.suggest(store, create_matcher("eloftr-tiny"), MatchSettings())
+    assert message.endswith("accept or reject S1.") and session.suggestions
+    rows = np.array(session.suggestions)
+    errors = np.linalg.norm(warp_points(rows[:, :2], turn @ H) - rows[:, 2:4], axis=1)
+    assert errors.max() < 5.0
 
 
 def test_the_live_overlay_follows_the_landmark_fit(opened, tmp_path):

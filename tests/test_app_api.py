@@ -22,21 +22,18 @@ def match(client, path0, path1, **settings):
     )
 
 
-def test_rotation_search_finds_a_turned_image(app_url, tmp_path):
-    path0, path1, _ = write_pair(tmp_path)
+def test_the_default_pre_alignment_finds_a_turned_image(app_url, tmp_path):
+    from matchers.metrics import corner_error
+
+    path0, path1, H = write_pair(tmp_path)
     turned = tmp_path / "turned.png"
-    Image.fromarray(np.rot90(np.array(Image.open(path1)), 1)).save(turned)
+    Image.fromarray(np.rot90(np.array(Image.open(path1)), 1)).save(turned)  # counter-clockwise
+    turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 639.0], [0.0, 0.0, 1.0]])
     client = Client(app_url, verbose=False)
-    info, *_, transform, _ = match(
-        client,
-        path0,
-        turned,
-        matcher="eloftr-tiny",
-        resize_max=640,
-        prealign="quarter-turns",
-    )
-    assert transform["rotation_search"]["degrees"] == 90 and not transform["warning"]
-    assert "image 0 turned 90° matched best" in info
+    info, *_, transform, _ = match(client, path0, turned, matcher="eloftr-tiny", resize_max=640)
+    assert transform["success"] and not transform["warning"]
+    assert corner_error(np.array(transform["matrix"]), turn @ H, 640, 480) < 5.0
+    assert "Pre-alignment:" in info and transform["prealignment"]["chosen"] is not None
 
 
 def test_match_reestimate_and_export(app_url, tmp_path):
@@ -152,9 +149,9 @@ def test_evaluate_a_project_through_the_api(app_url, app_database, data_dir):
     assert summary.read_text().count("project/birl") == 2
 
     *_, files, note = client.predict(
-        "birl", ["eloftr-tiny"], "affine", "quarter-turns", api_name="/evaluate_project"
+        "birl", ["eloftr-tiny"], "affine", "global", api_name="/evaluate_project"
     )
-    assert "pre-alignment: quarter-turns" in note
+    assert "pre-alignment: global" in note
     pairs = next(Path(f) for f in files if Path(f).name == "pairs.csv")
-    turns = [row["rotation_deg"] for row in csv.DictReader(pairs.open())]
-    assert len(turns) == 2 and set(turns) <= {"0", "90", "180", "270"}
+    rows = list(csv.DictReader(pairs.open()))
+    assert len(rows) == 2 and all(row["matcher"] == "eloftr-tiny" for row in rows)

@@ -128,6 +128,3 @@ def test_the_default_pre_alignment_registers_a_turned_image(page, tmp_path):
     wait_for_info(page, r"agrees with the global alignment")
     page.locator("#warped img").first.wait_for()
     page.screenshot(path=str(SCREENSHOTS / "prealign_global.png"), full_page=True)
-    page.locator("#prealign").get_by_text("Quarter turns of image 0").click()
-    page.locator("#match").click()
-    wait_for_info(page, r"image 0 turned 270° matched best")

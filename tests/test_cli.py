@@ -13,7 +13,7 @@ from PIL import Image
 from app.cli import main
 from matchers import REGISTRY
 from matchers.geometry import warp_image
-from matchers.rotation import turn_image
+from matchers.settings import MatchSettings
 
 A_0to1 = np.array([[0.9, -0.2, 40.0], [0.2, 0.9, 10.0]])
 
@@ -153,19 +153,18 @@ def test_eval_prints_table_and_writes_reports(tmp_path, capsys):
     assert (out / "success_rate.png").stat().st_size > 5000
 
 
-def test_eval_with_rotation_search_registers_a_target_turned_by_90_degrees(tmp_path):
+def test_eval_registers_a_target_turned_by_90_degrees(tmp_path):
     folder, out = tmp_path / "Turned", tmp_path / "report"
     folder.mkdir()
     image0 = textured_image(240, 320, seed=3)
     Image.fromarray(image0).save(folder / "pair1_1.png")
-    Image.fromarray(turn_image(warp_image(image0, A_0to1, (320, 240)), 1)).save(
-        folder / "pair1_2.png"
-    )
+    turned = np.rot90(warp_image(image0, A_0to1, (320, 240)))  # counter-clockwise
+    Image.fromarray(np.ascontiguousarray(turned)).save(folder / "pair1_2.png")
     turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 319.0], [0.0, 0.0, 1.0]])
     np.savetxt(folder / "gt_1.txt", (turn @ np.vstack([A_0to1, [0, 0, 1]]))[:2])
-    assert main(["eval", str(folder), "--rotation-search", "--out", str(out)]) == 0
+    assert main(["eval", str(folder), "--out", str(out)]) == 0  # the default pre-alignment
     (row,) = csv.DictReader(open(out / "pairs.csv"))
-    assert row["rotation_deg"] == "90" and float(row["error_px"]) < 5.0
+    assert float(row["error_px"]) < 5.0
 
 
 def test_eval_on_a_folder_without_datasets(tmp_path, capsys):
@@ -196,3 +195,13 @@ def test_an_exports_settings_replay_the_same_result(pair_files, tmp_path):
     assert transforms[0]["matrix"] == transforms[1]["matrix"]
     (tmp_path / "bad.json").write_text('{"matcher": "sift", "colour": "blue"}')
     assert main([*replay[:3], "--settings", str(tmp_path / "bad.json")]) == 2
+
+
+def test_settings_naming_the_removed_quarter_turns_say_what_replaced_them(tmp_path, capsys):
+    old = {**MatchSettings("sift").to_dict(), "prealign": "quarter-turns"}
+    with pytest.raises(ValueError, match="removed: the default global pre-alignment searches"):
+        MatchSettings.from_dict(old)
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    pair = [str(tmp_path / "a.png"), str(tmp_path / "b.png")]  # never read: settings first
+    assert main(["match", *pair, "--settings", str(tmp_path / "old.json")]) == 2
+    assert "quarter-turns pre-alignment was removed" in capsys.readouterr().err

@@ -14,7 +14,6 @@ from matchers.geometry import EstimatorOptions, warp_image
 from matchers.imageio import load_image
 from matchers.metrics import corner_error
 from matchers.registry import DEFAULT_MATCHER, REGISTRY, TINY_ELOFTR, create_matcher
-from matchers.rotation import search_rotation, turn_image
 from pretrain.stimulus import GENERATORS
 
 ASSET = TINY_ELOFTR.parent
@@ -103,23 +102,3 @@ def test_bf16_keeps_the_input_layer_and_the_matching_in_float32():
     shared = np.mean([tuple(p) in cells for p in np.round(rounded.kpts0).astype(int)])
     assert shared > 0.9 and rounded.confidence.dtype == np.float32
     assert _corner_error(fast, image0, image1, H) < 5.0
-
-
-def test_rotation_search_registers_a_pair_turned_beyond_the_trained_range():
-    """Trained within +-60 degrees, the model misses a pair a further 90 degrees apart; the
-    rotation search finds the turn and registers it."""
-    image0, warped, H = _warped_example()
-    width = warped.shape[1]
-    image1 = turn_image(warped, 1)
-    turn_H = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, width - 1.0], [0.0, 0.0, 1.0]]) @ H
-    matcher, options = create_matcher("eloftr-tiny"), EstimatorOptions(model="affine")
-    height, width = image0.shape[:2]
-    plain = options.fit(*_points(matcher.match(image0, image1)))
-    assert not plain.success or corner_error(plain.matrix, turn_H, width, height) > 50
-    matches, choice = search_rotation(matcher, image0, image1, options)
-    assert choice.turns == 1
-    assert corner_error(options.fit(*_points(matches)).matrix, turn_H, width, height) < 5.0
-
-
-def _points(matches):
-    return matches.kpts0, matches.kpts1, matches.confidence

@@ -153,6 +153,7 @@ def test_evaluate_offers_installed_matchers_and_the_projects_model(page, app_dat
     assert "weights missing" not in matchers and "SIFT" in matchers
     missing = page.locator("#eval_missing").inner_text()
     assert "MatchAnything-ELoFTR" not in matchers and "MatchAnything-ELoFTR" in missing
+    assert "lacks matchanything_eloftr.ckpt (eloftr)" in missing and "((" not in missing
     pick(page, "eval_project", "scene")
     page.wait_for_function(
         "() => document.querySelector('#eval_model input[value=fundamental]').checked"

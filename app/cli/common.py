@@ -63,14 +63,8 @@ def add_matcher_options(parser: argparse.ArgumentParser, multiple: bool) -> None
     parser.add_argument(
         "--prealign",
         choices=PREALIGNMENTS,
-        help="before matching: the learning-free global alignment with verification "
-        "(global, the default), nothing (none), or image 0 at four quarter turns",
-    )
-    parser.add_argument(
-        "--rotation-search",
-        action="store_true",
-        help="the same as --prealign quarter-turns: match image 0 turned by 0, 90, 180 and "
-        "270 degrees and keep the turn whose fit has the most inliers (4x the matching time)",
+        help="before matching: the learning-free global alignment over any rotation, with "
+        "verification (global, the default), or nothing (none)",
     )
 
 
@@ -137,7 +131,7 @@ def settings_from_args(args, matcher: str | None = None) -> MatchSettings:
         matcher or getattr(args, "matcher", None) or base.matcher,
         options,
         EstimatorOptions(**{**vars(base.estimator), **given}),
-        args.prealign or ("quarter-turns" if args.rotation_search else base.prealign),
+        args.prealign or base.prealign,
         getattr(args, "nonrigid", False) or base.nonrigid,
         base.K0 if K0 is None else K0,
         base.K1 if K1 is None else K1,
