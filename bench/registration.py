@@ -1,8 +1,10 @@
 """End-to-end time of one pair through the pair pipeline: the matcher alone against the
 two-stage registration (global alignment, matching on the pre-aligned pair, verification).
 
-Both images are resized to fit 640x480 first (up or down, aspect kept, so a similarity
-between them stays one). Timed is ``match_pair`` (image loading excluded):
+Both images are scaled to cover 640x480 (aspect kept) and centre-cropped to it, so each pair
+is exactly the 640x480 the matcher then runs at (a square image fitted inside 640x480
+instead would be 480x480 and matched at 640x640, a third more cells); scaling and cropping
+keep a similarity between the images a similarity. Timed is ``match_pair`` (image loading excluded):
 the best and the median of ``--runs`` runs, with ``--threads`` torch threads. The figure to
 read is the two-stage time and how many matchings it ran.
 
@@ -22,15 +24,17 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "assets" / "examples"
 SIZE = (640, 480)
 
 
-def resized(path: Path):
+def scaled_and_cropped(path: Path):
     from PIL import Image
 
     from matchers.imageio import load_image
 
     buffer = io.BytesIO()
     image = Image.open(path).convert("RGB")
-    factor = min(SIZE[0] / image.width, SIZE[1] / image.height)
+    factor = max(SIZE[0] / image.width, SIZE[1] / image.height)
     image = image.resize((round(image.width * factor), round(image.height * factor)), Image.LANCZOS)
+    left, top = (image.width - SIZE[0]) // 2, (image.height - SIZE[1]) // 2
+    image = image.crop((left, top, left + SIZE[0], top + SIZE[1]))
     image.save(buffer, format="PNG")
     return load_image(buffer.getvalue(), name=path.name)
 
@@ -52,7 +56,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     paths = args.images or [EXAMPLES / "thermal_vis_1.jpg", EXAMPLES / "thermal_vis_2.jpg"]
-    image0, image1 = (resized(p) for p in paths)
+    image0, image1 = (scaled_and_cropped(p) for p in paths)
     matcher = create_matcher(args.matcher)
     print(
         f"{paths[0].name} {image0.width}x{image0.height} -> {paths[1].name} "
