@@ -83,6 +83,7 @@ class RunConfig:
     log_every: int = 10  # steps between progress lines
     checkpoint_every: int = 100  # steps between checkpoints (and one at the end)
     sample_every: int = 100  # steps between logged sample pairs (PNG with GT matches)
+    validate_every: int = 0  # steps between model-selection scores (pretrain.selection; 0: none)
 
 
 @dataclass(frozen=True)

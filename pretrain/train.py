@@ -9,6 +9,9 @@ Run folder layout:
   checkpoint.pt       model + optimiser + step (tensors and plain values only)
   samples/step_N.png  the first pair of step N with its GT matches
   model.safetensors   the trained weights (unfused RepVGG, ELoFTR key names)
+  validation.jsonl    with run.validate_every: per validated step, its model-selection
+                      scores (pretrain.selection)
+  best.safetensors    the weights of the best-scoring validated step so far
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from .config import LossConfig, TrainConfig, to_dict
 from .data import PairFactory
 from .losses import focal_loss, subpixel_l2
 from .pair import TrainPair
+from .selection import Selection, draw_sets, score, selection_score
 from .supervision import coarse_matches, fine_targets, flow_at
 
 
@@ -126,14 +130,53 @@ def export_weights(model: ELoFTR, path: Path) -> None:
     save_file(tensors, str(path), metadata={CONF_METADATA_KEY: json.dumps(model.conf)})
 
 
+class Validation:
+    """The run's model selection: the model scored on ``pretrain.selection``'s sets (drawn
+    once per process), a line per validated step in validation.jsonl, and the best-scoring
+    step's weights kept as best.safetensors (a later step wins a tie)."""
+
+    def __init__(self, out: Path, selection: Selection):
+        self.out, self.selection, self.sets = out, selection, None
+        self.log = out / "validation.jsonl"
+
+    def scores(self) -> dict[int, float]:
+        """{step: selection score} of the steps validated so far."""
+        if not self.log.exists():
+            return {}
+        records = map(json.loads, self.log.read_text().splitlines())
+        return {record["step"]: record["score"] for record in records}
+
+    def __call__(self, model: ELoFTR, step: int) -> None:
+        """Score the model at ``step`` unless that step is logged already. The global torch
+        RNG is left as it was, so the training stays exactly as it would be without."""
+        earlier = self.scores()
+        if step in earlier:
+            return
+        self.sets = self.sets or draw_sets(self.selection)
+        snapshot = self.out / "snapshot.safetensors"
+        export_weights(model, snapshot)
+        with torch.random.fork_rng(devices=[]):
+            result = score(snapshot, self.sets, self.selection)
+        value = selection_score(result)
+        with self.log.open("a") as handle:
+            handle.write(json.dumps({"step": step, "score": value, "sets": result}) + "\n")
+        if value >= max(earlier.values(), default=-math.inf):
+            snapshot.replace(self.out / "best.safetensors")
+        else:
+            snapshot.unlink()
+
+
 def train(
     config: TrainConfig,
     out: Path,
     resume: bool = False,
     progress: Callable[[int, dict], None] | None = None,
+    selection: Selection | None = None,
 ) -> dict[str, float]:
     """Train (or resume) into ``out``; returns the last step's losses. ``progress(step,
-    record)`` is called after every step."""
+    record)`` is called after every step. With ``run.validate_every`` the model is scored on
+    ``selection`` (default ``Selection()``) at every multiple of it, right after that step's
+    checkpoint; a resumed run first scores its checkpoint's step if an interruption lost it."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "samples").mkdir(exist_ok=True)
     device = torch.device(config.run.device)
@@ -154,11 +197,15 @@ def train(
         if config.run.init:
             init = Path(config.run.init)
             load_strict(model, read_state_dict(init), lambda key: key, init.name)
-        if log_path.exists():
-            log_path.unlink()
+        for stale in (log_path, out / "validation.jsonl", out / "best.safetensors"):
+            stale.unlink(missing_ok=True)
     factory = PairFactory(config.data, config.stimulus)
     (out / "config.json").write_text(json.dumps(to_dict(config), indent=2))
     (out / "data_manifest.json").write_text(json.dumps(factory.manifest, indent=2))
+    every = config.run.validate_every
+    validation = Validation(out, selection or Selection()) if every else None
+    if validation and start and start % every == 0:
+        validation(model, start)
     record: dict = {}
     for step in range(start, config.optim.steps):
         began = time.perf_counter()
@@ -188,8 +235,12 @@ def train(
             label = f"step {step} {pairs[0].source} / stimulus {drawn[0][1]}"
             picture = sample_image(pairs[0], label)
             cv2.imwrite(str(out / "samples" / f"step_{step:06d}.png"), picture[..., ::-1])
-        if (step + 1) % config.run.checkpoint_every == 0 or step + 1 == config.optim.steps:
-            save_checkpoint(checkpoint_path, model, optimiser, step + 1)
+        done = step + 1
+        validating = validation is not None and done % every == 0
+        if done % config.run.checkpoint_every == 0 or done == config.optim.steps or validating:
+            save_checkpoint(checkpoint_path, model, optimiser, done)
+        if validating:
+            validation(model, done)
         if progress:
             progress(step + 1, record)
     export_weights(model, out / "model.safetensors")

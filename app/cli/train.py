@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -54,6 +55,10 @@ def run(args) -> int:
                     f"lr {record['lr']:.2e} {record['seconds']:.2f} s/step",
                     file=sys.stdout,
                 )
+            validated = config.run.validate_every and step % config.run.validate_every == 0
+            if validated:
+                last = (args.out / "validation.jsonl").read_text().splitlines()[-1]
+                tqdm.write(f"step {step}: model-selection score {json.loads(last)['score']}")
 
         last = train(config, args.out, resume=args.resume, progress=progress)
     print(f"done at step {last.get('step', config.optim.steps)}; weights in {args.out}")
