@@ -309,6 +309,8 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                 table = gr.Dataframe(
                     headers=QA_COLUMNS,
                     interactive=False,
+                    wrap=True,  # an imported file's name as annotator wraps instead of being cut
+                    column_widths=["5%", "8%", "8%", "8%", "8%", "12%", "11%", "40%"],
                     elem_id="qa_table",
                     label="Landmarks: leave-one-out residual under the QA model",
                 )
