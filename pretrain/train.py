@@ -152,14 +152,17 @@ class Validation:
         earlier = self.scores()
         if step in earlier:
             return
+        began = time.perf_counter()
         self.sets = self.sets or draw_sets(self.selection)
         snapshot = self.out / "snapshot.safetensors"
         export_weights(model, snapshot)
         with torch.random.fork_rng(devices=[]):
             result = score(snapshot, self.sets, self.selection)
         value = selection_score(result)
+        seconds = round(time.perf_counter() - began, 1)
+        record = {"step": step, "score": value, "seconds": seconds, "sets": result}
         with self.log.open("a") as handle:
-            handle.write(json.dumps({"step": step, "score": value, "sets": result}) + "\n")
+            handle.write(json.dumps(record) + "\n")
         if value >= max(earlier.values(), default=-math.inf):
             snapshot.replace(self.out / "best.safetensors")
         else:
