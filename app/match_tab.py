@@ -266,6 +266,7 @@ def add_match_tab(
             handlers.flag_stale,
             matching,
             status_state,
+            trigger_mode="always_last",  # a change made during the check is checked after it
             **private,
         )
     )

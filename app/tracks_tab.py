@@ -346,6 +346,7 @@ def add_tracks_tab(
         tracks_estimate,
         show_progress="hidden",
         api_name="tracks_estimate",
+        trigger_mode="always_last",  # a change made while one is computed is estimated after it
     )
     tracks_button.click(
         on_tracks,
