@@ -94,7 +94,6 @@ def score(weights: Path, sets: dict, selection: Selection = Selection()) -> dict
     from matchers.registry import create_matcher
 
     trained = stored_conf(weights).get("npe", (224,) * 4)[:2]
-
     matcher = create_matcher(
         "eloftr-tiny",
         weights=str(weights),
