@@ -1,10 +1,43 @@
 """Test helpers: synthetic images and pairs, an offline browser page."""
 
 import contextlib
+import json
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+# A small ELoFTR for training tests: seconds per run, the full code path.
+TINY_MODEL = {
+    "block_dims": [8, 16, 32],
+    "stage_blocks": [1, 1, 1, 1],
+    "d_model": 32,
+    "nhead": 2,
+    "layers": ["self", "cross"],
+    "npe": [64, 64, 64, 64],
+}
+
+
+def tiny_train_config(folder: Path, steps: int, run: dict, name: str = "tiny.json") -> Path:
+    """A training config of TINY_MODEL on three noise images (written under ``folder``,
+    kept when already there) at 64 px crops, with ``run`` as its run section."""
+    images = folder / "data" / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        noise = rng.random((10, 12, 3)).astype(np.float32)
+        picture = cv2.resize(noise, (120, 100), interpolation=cv2.INTER_CUBIC)
+        cv2.imwrite(str(images / f"{k}.png"), (np.clip(picture, 0, 1) * 255).astype(np.uint8))
+    config = {
+        "model": TINY_MODEL,
+        "data": {"root": str(folder / "data"), "crop": 64, "weights": {"homography": 1.0}},
+        "stimulus": {"probability": 0.5},
+        "optim": {"steps": steps, "batch_size": 2, "warmup_steps": 2, "max_fine_matches": 16},
+        "run": run,
+    }
+    path = folder / name
+    path.write_text(json.dumps(config))
+    return path
 
 
 def textured_image(height: int = 240, width: int = 320, seed: int = 0) -> np.ndarray:

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers import TINY_MODEL
 
 from pretrain.config import DataConfig, StimulusConfig, load_config
 from pretrain.data import PairFactory
@@ -18,14 +19,6 @@ from pretrain.paired import PairedSource, aligned_files, scene_of, split_pairs
 from pretrain.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY_MODEL = {
-    "block_dims": [8, 16, 32],
-    "stage_blocks": [1, 1, 1, 1],
-    "d_model": 32,
-    "nhead": 2,
-    "layers": ["self", "cross"],
-    "npe": [64, 64, 64, 64],
-}
 
 
 def texture(height: int, width: int, seed: int) -> np.ndarray:

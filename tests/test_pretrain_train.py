@@ -7,24 +7,15 @@ import json
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_MODEL, tiny_train_config
 
 from app.cli import main
 from matchers.eloftr import ELoFTR, build_model
 from pretrain.config import load_config
 from pretrain.losses import focal_loss, subpixel_l2
-
-TINY_MODEL = {
-    "block_dims": [8, 16, 32],
-    "stage_blocks": [1, 1, 1, 1],
-    "d_model": 32,
-    "nhead": 2,
-    "layers": ["self", "cross"],
-    "npe": [64, 64, 64, 64],
-}
 
 
 def test_focal_loss_by_hand():
@@ -67,23 +58,9 @@ def test_supervised_pass_exposes_the_training_outputs():
 
 
 def _tiny_config(tmp_path, steps: int):
-    images = tmp_path / "data" / "images"
-    images.mkdir(parents=True)
-    rng = np.random.default_rng(0)
-    for k in range(3):
-        noise = rng.random((10, 12, 3)).astype(np.float32)
-        picture = cv2.resize(noise, (120, 100), interpolation=cv2.INTER_CUBIC)
-        cv2.imwrite(str(images / f"{k}.png"), (np.clip(picture, 0, 1) * 255).astype(np.uint8))
-    config = {
-        "model": TINY_MODEL,
-        "data": {"root": str(tmp_path / "data"), "crop": 64, "weights": {"homography": 1.0}},
-        "stimulus": {"probability": 0.5},
-        "optim": {"steps": steps, "batch_size": 2, "warmup_steps": 2, "max_fine_matches": 16},
-        "run": {"log_every": 1, "checkpoint_every": 2, "sample_every": 2},
-    }
-    path = tmp_path / "tiny.json"
-    path.write_text(json.dumps(config))
-    return path
+    return tiny_train_config(
+        tmp_path, steps, {"log_every": 1, "checkpoint_every": 2, "sample_every": 2}
+    )
 
 
 def test_train_cli_resumes_from_the_saved_step(tmp_path):

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import torch
+from helpers import tiny_train_config
 
 from matchers.eloftr import build_model
 from matchers.types import Matches
@@ -16,14 +16,6 @@ from pretrain.pair import TrainPair
 from pretrain.selection import Selection, draw_sets, fit_error, score, selection_score
 from pretrain.train import train
 
-TINY_MODEL = {
-    "block_dims": [8, 16, 32],
-    "stage_blocks": [1, 1, 1, 1],
-    "d_model": 32,
-    "nhead": 2,
-    "layers": ["self", "cross"],
-    "npe": [64, 64, 64, 64],
-}
 SMALL = Selection(size=128, pairs=2)
 
 
@@ -56,21 +48,8 @@ def test_the_sets_are_the_same_on_every_draw(data_dir):
 
 
 def _config(tmp_path, validate_every: int):
-    images = tmp_path / "data" / "images"
-    images.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(0)
-    for k in range(3):
-        noise = cv2.resize(rng.random((10, 12, 3)).astype(np.float32), (120, 100))
-        cv2.imwrite(str(images / f"{k}.png"), (np.clip(noise, 0, 1) * 255).astype(np.uint8))
-    config = {
-        "model": TINY_MODEL,
-        "data": {"root": str(tmp_path / "data"), "crop": 64, "weights": {"homography": 1.0}},
-        "optim": {"steps": 4, "batch_size": 2, "warmup_steps": 2, "max_fine_matches": 16},
-        "run": {"checkpoint_every": 4, "sample_every": 10, "validate_every": validate_every},
-    }
-    path = tmp_path / f"validate{validate_every}.json"
-    path.write_text(json.dumps(config))
-    return load_config(path)
+    run = {"checkpoint_every": 4, "sample_every": 10, "validate_every": validate_every}
+    return load_config(tiny_train_config(tmp_path, 4, run, f"validate{validate_every}.json"))
 
 
 def test_a_run_scores_itself_keeps_the_best_and_trains_as_without(data_dir, tmp_path):

@@ -9,18 +9,11 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_MODEL
 
 from matchers.eloftr import ELoFTR, build_model
 from matchers.eloftr.backbone import SelfSimilarity
 
-TINY_MODEL = {
-    "block_dims": (8, 16, 32),
-    "stage_blocks": (1, 1, 1, 1),
-    "d_model": 32,
-    "nhead": 2,
-    "layers": ("self", "cross"),
-    "npe": (64, 64, 64, 64),
-}
 INPUT_CHANNELS = {
     "grey": 1,
     "orientation": 3,
