@@ -12,12 +12,15 @@ Run folder layout:
   validation.jsonl    with run.validate_every: per validated step, its model-selection
                       scores (pretrain.selection)
   best.safetensors    the weights of the best-scoring validated step so far
+  validated/step_N.safetensors  the weights of each validated step (comparisons at equal
+                      steps)
 """
 
 from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -132,8 +135,9 @@ def export_weights(model: ELoFTR, path: Path) -> None:
 
 class Validation:
     """The run's model selection: the model scored on ``pretrain.selection``'s sets (drawn
-    once per process), a line per validated step in validation.jsonl, and the best-scoring
-    step's weights kept as best.safetensors (a later step wins a tie)."""
+    once per process), a line per validated step in validation.jsonl, each validated step's
+    weights kept in validated/ and the best-scoring step's as best.safetensors (a later step
+    wins a tie)."""
 
     def __init__(self, out: Path, selection: Selection):
         self.out, self.selection, self.sets = out, selection, None
@@ -164,9 +168,10 @@ class Validation:
         with self.log.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
         if value >= max(earlier.values(), default=-math.inf):
-            snapshot.replace(self.out / "best.safetensors")
-        else:
-            snapshot.unlink()
+            shutil.copyfile(snapshot, self.out / "best.safetensors")
+        kept = self.out / "validated" / f"step_{step:06d}.safetensors"
+        kept.parent.mkdir(exist_ok=True)
+        snapshot.replace(kept)
 
 
 def train(
