@@ -29,6 +29,9 @@ SAMPLE_DATA = Path(
 )
 
 DEFAULT_PROJECT = "matched-pairs"  # where the Match tab's pairs go when no project is open
+# Height in CSS pixels of both image views, so that the two views and the controls under them
+# line up whatever the images' shapes; each image is fitted inside (clicks map through that).
+VIEW_BOX_HEIGHT = 480
 # Brings the Annotate tab forward when a pair arrives in its inbox.
 SHOW_TAB = """(file) => { if (!file) return [];
   [...document.querySelectorAll('button[role=tab]')]
@@ -276,6 +279,7 @@ def add_annotate_tab(database: Path, cache: MatcherCache, scratch: str):
                             "wheel to zoom, drag to pan",
                             interactive=False,
                             format="png",
+                            height=VIEW_BOX_HEIGHT,
                             elem_id=f"view{which}",
                         )
                     )
