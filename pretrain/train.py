@@ -165,13 +165,17 @@ class Validation:
         value = selection_score(result)
         seconds = round(time.perf_counter() - began, 1)
         record = {"step": step, "score": value, "seconds": seconds, "sets": result}
-        with self.log.open("a") as handle:
-            handle.write(json.dumps(record) + "\n")
-        if value >= max(earlier.values(), default=-math.inf):
-            shutil.copyfile(snapshot, self.out / "best.safetensors")
+        # The weights first, the log line last: an interruption before the line leaves the
+        # step unlogged, so a resumed run redoes it and rewrites both files.
         kept = self.out / "validated" / f"step_{step:06d}.safetensors"
         kept.parent.mkdir(exist_ok=True)
         snapshot.replace(kept)
+        if value >= max(earlier.values(), default=-math.inf):
+            partial = self.out / "best.tmp"
+            shutil.copyfile(kept, partial)
+            partial.replace(self.out / "best.safetensors")
+        with self.log.open("a") as handle:
+            handle.write(json.dumps(record) + "\n")
 
 
 def train(
