@@ -61,13 +61,14 @@ def test_a_run_scores_itself_keeps_the_best_and_trains_as_without(data_dir, tmp_
     assert [r["step"] for r in records] == [2, 4]
     assert set(records[0]["sets"]) == {"paired, held apart", "synthetic", "bi-temporal"}
     best = max(records, key=lambda r: (r["score"], r["step"]))
-    kept = score(validated / "best.safetensors", draw_sets(SMALL), SMALL)
+    sets = draw_sets(SMALL)
+    kept = score(validated / "best.safetensors", sets, SMALL)
     assert selection_score(kept) == best["score"]
     assert build_model(validated / "best.safetensors", fuse=True).conf["d_model"] == 32
     assert not (validated / "snapshot.safetensors").exists()
     for record in records:  # each validated step's weights are kept and score as logged
         weights = validated / "validated" / f"step_{record['step']:06d}.safetensors"
-        assert selection_score(score(weights, draw_sets(SMALL), SMALL)) == record["score"]
+        assert selection_score(score(weights, sets, SMALL)) == record["score"]
     assert not (plain / "validation.jsonl").exists()
     # scoring leaves the training alone
     a = torch.load(validated / "checkpoint.pt", weights_only=True)["model"]
