@@ -181,7 +181,7 @@ def fine_matching(win0: torch.Tensor, win1: torch.Tensor, coarse: dict, conf: di
         }
     split = c - conf["fine_slice"]
     f0, f1 = win0[..., :split] / math.sqrt(c), win1[..., :split] / math.sqrt(c)
-    similarity = torch.einsum("mlc,mrc->mlr", f0, f1)
+    similarity = torch.bmm(f0, f1.transpose(1, 2))  # (M, w^2, ring^2); einsum is slower on CPU
     confidence = similarity.softmax(dim=1) * similarity.softmax(dim=2)
     inner = confidence.reshape(m, cells, ring, ring)[:, :, 1:-1, 1:-1].reshape(m, -1)
     best = inner.argmax(dim=1)
