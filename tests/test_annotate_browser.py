@@ -104,9 +104,10 @@ def add_pair(page, path0, path1) -> None:
         page.locator("#add_pair").wait_for(state="visible", timeout=3_000)
     except PlaywrightTimeout:
         page.get_by_text("Add a pair", exact=True).click()
-    page.locator("#annotate_file0 input[type=file]").set_input_files(str(path0))
-    page.locator("#annotate_file1 input[type=file]").set_input_files(str(path1))
-    page.locator("#annotate_file1 a, #annotate_file1 .file-name").first.wait_for()
+    for number, path in enumerate((path0, path1)):  # one after the other, as a user uploads
+        box = f"#annotate_file{number}"
+        page.locator(f"{box} input[type=file]").set_input_files(str(path))
+        page.locator(f"{box} a, {box} .file-name").first.wait_for()
     page.locator("#add_pair").click()
     wait_status(page, "Opened")
 
