@@ -138,3 +138,11 @@ def offline_page(width: int = 1500, height: int = 1400):
             yield page, outside
         finally:
             browser.close()
+
+
+def replace_upload(page, which: str, path) -> None:
+    """Clear the Match tab's image ``which`` and upload ``path`` once the app has seen the
+    clearing (its preview is gone), so the two change events never overlap."""
+    page.locator(f"#file{which} button[aria-label='Clear']").click()
+    page.locator(f"#preview{which} img").first.wait_for(state="detached", timeout=60_000)
+    page.locator(f"#file{which} input[type=file]").set_input_files(str(path))

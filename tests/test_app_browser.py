@@ -9,7 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from helpers import SCREENSHOTS, offline_page, write_pair
+from helpers import SCREENSHOTS, offline_page, replace_upload, write_pair
 from PIL import Image
 
 from app.cli import main as cli
@@ -111,8 +111,7 @@ def test_example_gallery_and_a_bad_upload(page, tmp_path):
     wait_for_info(page, r"\d+ inliers of the affine fit")
     bad = tmp_path / "bad.png"
     bad.write_text("definitely not a PNG")
-    page.locator("#file0 button[aria-label='Clear']").click()
-    page.locator("#file0 input[type=file]").set_input_files(str(bad))
+    replace_upload(page, "0", bad)
     page.locator("#status").get_by_text("not a recognised image").wait_for(timeout=30_000)
     page.screenshot(path=str(SCREENSHOTS / "bad_upload.png"), full_page=True)
 

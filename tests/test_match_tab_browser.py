@@ -6,7 +6,7 @@ import re
 import time
 
 import pytest
-from helpers import SCREENSHOTS, write_pair
+from helpers import SCREENSHOTS, replace_upload, write_pair
 
 from annotate.project import import_image
 from annotate.store import LandmarkStore
@@ -69,8 +69,7 @@ def test_fit_settings_refit_at_once_and_matching_settings_mark_the_result_stale(
     assert "Settings changed" not in wait_for(page, "status", "inliers|unreliable")
 
     other, _, _ = write_pair(tmp_path, 320, 240, seed=4)  # another image: stale as well
-    page.locator("#file1 button[aria-label='Clear']").click()
-    page.locator("#file1 input[type=file]").set_input_files(str(other))
+    replace_upload(page, "1", other)
     wait_for(page, "status", "Settings changed — press Match")
     page.locator("#model").get_by_text("similarity").click()
     wait_for(page, "info", r"similarity fit", timeout=10_000)
@@ -82,8 +81,7 @@ def test_a_failed_run_clears_the_old_views_and_says_what_to_try(page, tmp_path):
     matched(page, tmp_path, seed=6)
     bad = tmp_path / "notes.png"
     bad.write_text("not an image at all")
-    page.locator("#file0 button[aria-label='Clear']").click()
-    page.locator("#file0 input[type=file]").set_input_files(str(bad))
+    replace_upload(page, "0", bad)
     text = wait_for(page, "status", "not a recognised image")
     assert "Try another file" in text
     page.locator("#match").click()
@@ -96,11 +94,10 @@ def test_a_failed_run_clears_the_old_views_and_says_what_to_try(page, tmp_path):
     assert wait_for(page, "info", "^$") == ""  # no summary of the previous pair
     page.screenshot(path=str(SCREENSHOTS / "match_error.png"))
 
-    page.locator("#file0 button[aria-label='Clear']").click()
     page.locator("#matcher input").first.click()
     page.get_by_role("option", name=re.compile("MatchAnything-ELoFTR")).click()
     path0, _, _ = write_pair(tmp_path, 320, 240, seed=7)
-    page.locator("#file0 input[type=file]").set_input_files(str(path0))
+    replace_upload(page, "0", path0)
     wait_for(page, "status", "Image 0: pair7_0.png")
     page.locator("#match").click()
     text = wait_for(page, "status", "Error")
