@@ -86,32 +86,55 @@ def fit_error(pair, matches) -> float:
     return float(np.mean(np.linalg.norm(mapped - targets, axis=1)))
 
 
-def score(weights: Path, sets: dict, selection: Selection = Selection()) -> dict[str, dict]:
-    """Per set: SR@5 and SR@10 (% of pairs whose fit error is under 5 / 10 px), the median
-    error and the mean match count of ELoFTR-tiny weights ``weights`` (their positional
-    encoding scaled from the size they were trained at to the sets' size)."""
+def selection_matcher(weights: Path, selection: Selection = Selection()):
+    """ELoFTR-tiny with ``weights`` as the sets are matched: their positional encoding
+    scaled from the size they were trained at to the sets' size."""
     from matchers.eloftr.matcher import stored_conf
     from matchers.registry import create_matcher
 
     trained = stored_conf(weights).get("npe", (224,) * 4)[:2]
-    matcher = create_matcher(
+    return create_matcher(
         "eloftr-tiny",
         weights=str(weights),
         resize_max=selection.size,
         match_threshold=selection.threshold,
         model={"npe": (*trained, selection.size, selection.size)},
     )
-    result = {}
-    for name, pairs in sets.items():
-        found = [matcher.match(pair.image0, pair.image1) for pair in pairs]
-        errors = np.array([fit_error(p, m) for p, m in zip(pairs, found, strict=True)])
-        result[name] = {
-            "sr5": round(100 * float(np.mean(errors < 5)), 1),
-            "sr10": round(100 * float(np.mean(errors < 10)), 1),
-            "median_px": round(float(np.median(errors)), 2),
-            "matches": round(float(np.mean([len(m) for m in found])), 1),
-        }
-    return result
+
+
+def pair_results(matcher, pairs: list) -> tuple[np.ndarray, np.ndarray]:
+    """(fit error px, match count) of every pair."""
+    found = [matcher.match(pair.image0, pair.image1) for pair in pairs]
+    errors = np.array([fit_error(p, m) for p, m in zip(pairs, found, strict=True)])
+    return errors, np.array([len(m) for m in found])
+
+
+def rotation_deg(pair) -> float:
+    """The absolute in-plane rotation (degrees) of the pair's ground truth: that of the
+    least-squares affine map of its flow."""
+    points, targets = pair.matches(step=8)
+    design = np.hstack([points, np.ones((len(points), 1))])
+    affine = np.linalg.lstsq(design, targets, rcond=None)[0].T  # 2x3
+    return abs(
+        float(np.degrees(np.arctan2(affine[1, 0] - affine[0, 1], affine[0, 0] + affine[1, 1])))
+    )
+
+
+def summary(errors: np.ndarray, counts: np.ndarray) -> dict:
+    """SR@5 and SR@10 (% of pairs whose fit error is under 5 / 10 px), the median error and
+    the mean match count."""
+    return {
+        "sr5": round(100 * float(np.mean(errors < 5)), 1),
+        "sr10": round(100 * float(np.mean(errors < 10)), 1),
+        "median_px": round(float(np.median(errors)), 2),
+        "matches": round(float(np.mean(counts)), 1),
+    }
+
+
+def score(weights: Path, sets: dict, selection: Selection = Selection()) -> dict[str, dict]:
+    """The ``summary`` of ELoFTR-tiny weights ``weights`` on each set."""
+    matcher = selection_matcher(weights, selection)
+    return {name: summary(*pair_results(matcher, pairs)) for name, pairs in sets.items()}
 
 
 def selection_score(result: dict[str, dict]) -> float:

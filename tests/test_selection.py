@@ -13,7 +13,14 @@ from matchers.eloftr import build_model
 from matchers.types import Matches
 from pretrain.config import load_config
 from pretrain.pair import TrainPair
-from pretrain.selection import Selection, draw_sets, fit_error, score, selection_score
+from pretrain.selection import (
+    Selection,
+    draw_sets,
+    fit_error,
+    rotation_deg,
+    score,
+    selection_score,
+)
 from pretrain.train import train
 
 SMALL = Selection(size=128, pairs=2)
@@ -34,6 +41,17 @@ def test_the_fit_error_is_zero_for_true_matches_and_inf_without_a_fit():
     wrong = Matches(points, points + [9.0, 1.0], np.ones(len(points), np.float32))
     assert abs(fit_error(pair, wrong) - np.hypot(6.0, 3.0)) < 1e-3
     assert fit_error(pair, Matches(points[:3], points[:3], np.ones(3, np.float32))) == np.inf
+
+
+def test_the_rotation_of_a_pair_is_read_from_its_flow():
+    assert rotation_deg(_shifted_pair(3.0, -2.0)) < 1e-3
+    ys, xs = np.mgrid[0:64, 0:64].astype(np.float32)
+    for degrees in (35.0, -120.0):
+        c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+        flow = 1.3 * np.dstack([c * xs - s * ys, s * xs + c * ys]) + 7.0  # scaled, shifted
+        flow[:8] = np.nan  # pixels without ground truth are left out
+        pair = TrainPair(*(np.zeros((64, 64, 3), np.uint8),) * 2, flow, flow, "test")
+        assert abs(rotation_deg(pair) - abs(degrees)) < 1e-2
 
 
 def test_the_sets_are_the_same_on_every_draw(data_dir):
