@@ -71,7 +71,8 @@ def main() -> None:
     print(f"{args.pairs} pairs per set at {args.size} px, threshold {args.threshold}")
     header = ("set", "model", "SR@5", "SR@10", "median px", "matches")
     print("{:20s} {:42s} {:>5s} {:>6s} {:>10s} {:>8s}".format(*header))
-    rotations = {name: np.array([rotation_deg(p) for p in pairs]) for name, pairs in sets.items()}
+    if args.by_rotation:
+        rotations = {n: np.array([rotation_deg(p) for p in pairs]) for n, pairs in sets.items()}
     with tempfile.TemporaryDirectory() as scratch:
         for path in (weights_file(w, Path(scratch)) for w in args.weights):
             matcher = selection_matcher(path, selection)
