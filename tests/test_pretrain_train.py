@@ -141,6 +141,17 @@ def test_side_by_side_configs_differ_only_in_what_they_compare():
     }
 
 
+def test_narrow_configs_change_only_the_widths_of_their_wide_counterparts():
+    configs = Path(__file__).resolve().parents[1] / "configs" / "train"
+    narrow_widths = {"block_dims": [16, 32, 64], "d_model": 64}
+    for wide_name in ("tiny-paired-selfsim", "tiny-selfsim-long", "tiny-paired-orientation"):
+        wide = load_config(configs / f"{wide_name}.json")
+        narrow = load_config(configs / f"{wide_name.replace('tiny-', 'tiny16-')}.json")
+        assert narrow.model == {**wide.model, **narrow_widths}
+        assert (narrow.data, narrow.optim, narrow.run) == (wide.data, wide.optim, wide.run)
+        assert narrow.stimulus == wide.stimulus
+
+
 def test_train_starts_from_given_weights_and_refuses_other_architectures(tmp_path, capsys):
     config = _tiny_config(tmp_path, steps=2)
     first = tmp_path / "first"
