@@ -173,7 +173,8 @@ def test_sigterm_during_an_annotation_edit_keeps_every_committed_edit(tmp_path):
 
     path0, path1, H = write_pair(tmp_path, 640, 480)
     server = Server(tmp_path)
-    with offline_page(1500, 1700) as (page, outside), stopped_at_the_end(server):
+    # the server is guarded first: a skip while the page opens must still stop it
+    with stopped_at_the_end(server), offline_page(1500, 1700) as (page, outside):
         page.goto(server.url, wait_until="load")
         open_new_pair(page, "Dr. Stop", "shutdown", path0, path1)
         points = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0], [420.0, 300.0]])
