@@ -50,7 +50,8 @@ def main() -> None:
     args = parser.parse_args()
     angles = rotations(args.data)
     for folder in args.evals:
-        rows = list(csv.DictReader(open(Path(folder) / "pairs.csv", newline="")))
+        with open(Path(folder) / "pairs.csv", newline="") as table:
+            rows = list(csv.DictReader(table))
         groups: dict[tuple[str, str], list[tuple[float, float]]] = {}
         for row in rows:
             key = (row["dataset"], row["pair"])
