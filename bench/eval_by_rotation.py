@@ -3,7 +3,8 @@
 Reads the ``pairs.csv`` that ``matchanything eval --out DIR`` wrote and the datasets it ran
 on, and prints, per dataset and matcher, SR@10 (% of pairs whose error is under 10 px) in each
 20-degree band of the absolute in-plane rotation of the pair's ground truth
-(matchers.geometry.decompose_planar). Pairs without an error (no estimate) count as failures.
+(matchers.geometry.decompose_planar), the bands of model_selection.py. Pairs without an error
+(no estimate) count as failures.
 
     python bench/eval_by_rotation.py EVAL_OUT [EVAL_OUT ...] --data DATASET_FOLDER [...]
 """
@@ -14,11 +15,11 @@ import argparse
 import csv
 from pathlib import Path
 
+import numpy as np
+from model_selection import band_cells
+
 from evaluation.datasets import discover
 from matchers.geometry import decompose_planar
-
-BAND_DEG = 20
-SUCCESS_PX = 10.0
 
 
 def rotations(folders: list[str]) -> dict[tuple[str, str], float]:
@@ -31,16 +32,6 @@ def rotations(folders: list[str]) -> dict[tuple[str, str], float]:
                     angle = abs(decompose_planar(pair.H_0to1).rotation_deg)
                     found[(dataset.name, pair.name)] = angle
     return found
-
-
-def band_cells(errors: list[tuple[float, float]]) -> str:
-    cells = []
-    for low in range(0, 180, BAND_DEG):
-        inside = [error for angle, error in errors if low <= angle < low + BAND_DEG]
-        if inside:
-            sr10 = 100 * sum(error < SUCCESS_PX for error in inside) / len(inside)
-            cells.append(f"{low}-{low + BAND_DEG}: {sr10:3.0f} ({len(inside)})")
-    return ", ".join(cells)
 
 
 def main() -> None:
@@ -60,7 +51,8 @@ def main() -> None:
                 groups.setdefault((row["dataset"], row["matcher"]), []).append((angles[key], error))
         print(folder)
         for (dataset, matcher), errors in sorted(groups.items()):
-            print(f"  {dataset:24s} {matcher:14s} SR@10 by rotation (deg): {band_cells(errors)}")
+            angle, error = np.array(errors).T
+            print(f"  {dataset:24s} {matcher:14s} SR@10 by rotation: {band_cells(error, angle)}")
 
 
 if __name__ == "__main__":

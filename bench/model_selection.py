@@ -89,15 +89,20 @@ def main() -> None:
             print(f"{'selection score':20s} {path.stem[:42]:42s} {selection_score(result):12.1f}")
 
 
-def print_bands(errors: np.ndarray, rotations: np.ndarray) -> None:
-    """SR@10 of the pairs in each rotation band, with their number."""
+def band_cells(errors: np.ndarray, rotations: np.ndarray, success_px: float = 10.0) -> str:
+    """SR@10 (% of errors under ``success_px``) of the pairs in each rotation band, with
+    their number."""
     cells = []
     for low in range(0, 180, BAND_DEG):
         inside = (rotations >= low) & (rotations < low + BAND_DEG)
         if inside.any():
-            sr10 = 100 * np.mean(errors[inside] < 10)
+            sr10 = 100 * np.mean(errors[inside] < success_px)
             cells.append(f"{low}-{low + BAND_DEG} deg: {sr10:.0f} ({inside.sum()})")
-    print(f"{'':20s} SR@10 by rotation  " + ", ".join(cells))
+    return ", ".join(cells)
+
+
+def print_bands(errors: np.ndarray, rotations: np.ndarray) -> None:
+    print(f"{'':20s} SR@10 by rotation  " + band_cells(errors, rotations))
 
 
 if __name__ == "__main__":
