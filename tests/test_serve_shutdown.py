@@ -3,7 +3,6 @@ running tracks job cancelled, its viewer ended, an annotation edit in flight com
 not but every committed one kept, no scratch left); a SIGKILLed server's scratch is swept
 by the next start and its landmark database stays sound."""
 
-import contextlib
 import os
 import signal
 import sqlite3
@@ -72,12 +71,18 @@ class Server:
         return status
 
 
-@contextlib.contextmanager
-def stopped_at_the_end(server: Server):
-    """Kill ``server`` if the test fails before it stops it."""
-    try:
-        yield
-    finally:
+@pytest.fixture
+def start_server():
+    """``start_server(folder)`` starts a ``Server``; any still running when the test ends
+    (it failed or was skipped before stopping it) is killed."""
+    started: list[Server] = []
+
+    def start(folder: Path) -> Server:
+        started.append(Server(folder))
+        return started[-1]
+
+    yield start
+    for server in started:
         if server.process.poll() is None:
             server.process.kill()
             server.process.wait()
@@ -103,8 +108,8 @@ def alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_a_stop_signal_exits_0_and_leaves_no_scratch(tmp_path, number):
-    server = Server(tmp_path)
+def test_a_stop_signal_exits_0_and_leaves_no_scratch(tmp_path, number, start_server):
+    server = start_server(tmp_path)
     (scratch,) = server.scratch()
     assert (scratch / OWNER_FILE).read_text() == str(server.process.pid)
     path0, path1, _ = write_pair(tmp_path)
@@ -120,24 +125,24 @@ def test_a_stop_signal_exits_0_and_leaves_no_scratch(tmp_path, number):
     assert list(server.tmp.iterdir()) == []
 
 
-def test_a_killed_servers_scratch_is_swept_at_the_next_start(tmp_path):
-    first = Server(tmp_path)
+def test_a_killed_servers_scratch_is_swept_at_the_next_start(tmp_path, start_server):
+    first = start_server(tmp_path)
     (left,) = first.scratch()
     assert first.stop(signal.SIGKILL) == -signal.SIGKILL
     assert left.is_dir()  # nothing could clean up
     with sqlite3.connect(first.database) as db:
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    second = Server(tmp_path)
+    second = start_server(tmp_path)
     assert not left.exists() and len(second.scratch()) == 1
     assert second.stop() == 0
     assert list(second.tmp.iterdir()) == []
 
 
-def test_sigterm_cancels_a_running_tracks_job_and_ends_the_viewers(tmp_path):
+def test_sigterm_cancels_a_running_tracks_job_and_ends_the_viewers(tmp_path, start_server):
     frames = tmp_path / "frames"
     frames.mkdir()
     synthetic_video(frames, count=40)
-    server = Server(tmp_path)
+    server = start_server(tmp_path)
     client = Client(server.url, verbose=False)
     run_tracks(client, zip_of(frames, tmp_path / "short.zip", limit=4), min_covisible=10)
     viewers = children_of(server.process.pid)
@@ -168,13 +173,12 @@ def test_sigterm_cancels_a_running_tracks_job_and_ends_the_viewers(tmp_path):
 
 
 @pytest.mark.browser
-def test_sigterm_during_an_annotation_edit_keeps_every_committed_edit(tmp_path):
+def test_sigterm_during_an_annotation_edit_keeps_every_committed_edit(tmp_path, start_server):
     from test_annotate_browser import click_image, open_new_pair, wait_status
 
     path0, path1, H = write_pair(tmp_path, 640, 480)
-    server = Server(tmp_path)
-    # the server is guarded first: a skip while the page opens must still stop it
-    with stopped_at_the_end(server), offline_page(1500, 1700) as (page, outside):
+    server = start_server(tmp_path)
+    with offline_page(1500, 1700) as (page, outside):
         page.goto(server.url, wait_until="load")
         open_new_pair(page, "Dr. Stop", "shutdown", path0, path1)
         points = np.array([[100.0, 100.0], [500.0, 120.0], [300.0, 380.0], [420.0, 300.0]])
