@@ -1,7 +1,7 @@
 """The documentation holds together: a short README, the docs pages, and no broken links.
 
 Every relative link (``[text](path)``, ``![alt](path)``, optionally ``#anchor``) in the README,
-the docs pages, the benchmarks' README and the model card must name an existing file; an
+the docs pages, the benchmarks' README and the model card's pages must name an existing file; an
 anchor into a markdown file must name one of its headings, slugged as GitHub does.
 """
 
@@ -25,7 +25,8 @@ EXTERNAL = ("http://", "https://", "mailto:")
 
 def documentation_files() -> list[Path]:
     pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-    return pages + [ROOT / "bench" / "README.md", ROOT / "assets" / "eloftr_tiny" / "README.md"]
+    model_card = sorted((ROOT / "assets" / "eloftr_tiny").glob("*.md"))
+    return pages + [ROOT / "bench" / "README.md", *model_card]
 
 
 def without_code(text: str) -> str:
